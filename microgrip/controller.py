@@ -1,0 +1,234 @@
+"""The safe-grip position controller (Bagolini et al. 2018) and the closed loop.
+
+Jaw 4 is passive (tau4 = 0) and serves as the sensor; the comb drive of jaw 2 is driven by a PI
+law on ``th4_ref - th4``. Around it:
+
+* a torque limit (comb-drive saturation) ``|tau2| <= tau_max``;
+* a compression guard: the deformation u is a known function of the two measured angles, and
+  when the sample is squeezed beyond ``u_min`` (< 0) a proportional opening torque
+  ``kg (u_min - u)`` is added, so the controller never crushes a soft sample;
+* anti-windup by back-calculation: the integrator tracks the torque actually applied, so neither
+  the saturation nor the guard winds it up;
+* an optional excitation (any :class:`~microgrip.signals.Signal`) added to tau2;
+* a second-order low-pass on the measured th4: the in-phase jaw mode (~4.9e3 rad/s) does not
+  deform the sample, keeps only the hinge damping (zeta ~ 0.01) and puts a resonance peak ~1300
+  times the static gain into tau2 -> th4; unfiltered, any useful PI gain destabilises it.
+
+A soft sample (paper case 2) makes ``th4_ref`` unreachable within these limits; the simulation
+detects it and reports it in ``DataFrame.attrs['grip']`` (see :func:`grip_status`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import control as ct
+import numpy as np
+from numba.extending import register_jitable
+
+from .dynamics import gripper_system
+from .kinematics import chain_core
+from .params import GripperParams, ParameterError
+from .signals import Ramp, Signal, Zero
+
+__all__ = ["SafeGrip", "OpenLoop", "safe_grip_core", "controller_system", "closed_loop", "grip_status"]
+
+# Index of each setting in SafeGrip.as_array().
+CP_KP, CP_KI, CP_TT, CP_TAUMAX, CP_UMIN, CP_KG, CP_WF = range(7)
+#: Controller states: integrator (N m), filtered th4 (rad) and its rate (rad/s).
+CONTROLLER_STATES = ("z", "theta4_f", "theta4_f_dot")
+
+
+@dataclass(frozen=True)
+class SafeGrip:
+    """Safe-grip PI controller settings (SI units).
+
+    Parameters
+    ----------
+    th4_ref : float
+        Safe displacement of the passive jaw 4, rad. Negative: the squeezed sample pushes jaw 4
+        open. Reached along a ramp of ``ref_rise`` s.
+    kp : float
+        Proportional gain, N m/rad.
+    ki : float
+        Integral gain, N m/(rad s). The defaults give a loop crossover near 24 rad/s on paper
+        case 1 (static gain tau2 -> th4 ~ 5.9e4 rad/(N m)), far below the jaw resonance.
+    tracking_time : float
+        Back-calculation anti-windup time constant, s.
+    tau_max : float
+        Comb-drive torque limit, N m. The default, 1e-8 N m, is ~30 times the torque that holds
+        paper case 1 at the default set-point and bends a free jaw by 0.033 rad.
+    u_min : float
+        Compression limit, m (< 0): the guard opens the jaws when u < u_min. Default -30e-6 m,
+        20 % of the paper's sample length.
+    guard_gain : float
+        Opening torque per metre of excess compression, N m/m.
+    ref_rise : float
+        Duration of the set-point ramp, s.
+    filter_frequency : float
+        Corner of the critically damped low-pass on the measured th4, rad/s.
+    excitation : Signal
+        Added to tau2 (a dither for estimation); zero by default.
+    """
+
+    th4_ref: float = -5e-6
+    kp: float = 2e-7
+    ki: float = 4e-4
+    tracking_time: float = 0.01
+    tau_max: float = 1e-8
+    u_min: float = -30e-6
+    guard_gain: float = 5e-3
+    ref_rise: float = 0.05
+    filter_frequency: float = 300.0
+    excitation: Signal = field(default_factory=Zero)
+
+    def __post_init__(self) -> None:
+        for name in ("th4_ref", "kp", "ki", "tracking_time", "tau_max", "u_min", "guard_gain", "ref_rise",
+                     "filter_frequency"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ParameterError(f"SafeGrip.{name} must be a finite number, got {v!r}")
+        for name in ("ki", "tracking_time", "tau_max", "guard_gain", "ref_rise", "filter_frequency"):
+            if getattr(self, name) <= 0:
+                raise ParameterError(f"SafeGrip.{name} must be > 0, got {getattr(self, name)!r}")
+        if self.kp < 0:
+            raise ParameterError(f"SafeGrip.kp must be >= 0, got {self.kp!r}")
+        if self.u_min >= 0:
+            raise ParameterError(f"SafeGrip.u_min is a compression limit and must be < 0 m, got {self.u_min!r}")
+        if not isinstance(self.excitation, Signal):
+            raise ParameterError(f"SafeGrip.excitation must be a Signal, got {self.excitation!r}")
+
+    @property
+    def reference(self) -> Signal:
+        """The set-point th4_ref(t) as a signal (a ramp)."""
+        return Ramp(self.th4_ref, rise=self.ref_rise)
+
+    def as_array(self) -> np.ndarray:
+        """Packed gains for the compiled kernels (order fixed by ``CP_*``)."""
+        return np.array([self.kp, self.ki, self.tracking_time, self.tau_max, self.u_min, self.guard_gain,
+                         self.filter_frequency])
+
+
+@dataclass(frozen=True)
+class OpenLoop:
+    """Torques given directly (N m)."""
+
+    tau2: Signal = field(default_factory=Zero)
+    tau4: Signal = field(default_factory=Zero)
+
+    def __post_init__(self) -> None:
+        for name in ("tau2", "tau4"):
+            if not isinstance(getattr(self, name), Signal):
+                raise ParameterError(f"OpenLoop.{name} must be a Signal, got {getattr(self, name)!r}")
+
+
+@register_jitable
+def safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp):
+    """Safe-grip law. Returns (tau2 applied, dz/dt, d2(th4f)/dt2, guard torque, unsaturated torque).
+
+    ``z`` is the integrator state in N m, ``th4f`` the low-passed th4 (rad); ``cp``/``gp`` are the packed controller/gripper
+    constants. Pure, vectorised and numba-compilable: the fast engine, python-control and the
+    post-processing of a trajectory all run this same code.
+    """
+    _, _, u, _, _ = chain_core(th2, th4, gp[0], gp[1], gp[2], gp[3], gp[4])
+    e = ref - th4f
+    wf = cp[CP_WF]
+    th4f_ddot = wf * wf * (th4 - th4f) - 2.0 * wf * th4f_dot
+    demand = cp[CP_KP] * e + z + excitation
+    guard = cp[CP_KG] * np.maximum(cp[CP_UMIN] - u, 0.0)
+    raw = demand + guard
+    tau = np.minimum(np.maximum(raw, -cp[CP_TAUMAX]), cp[CP_TAUMAX])
+    dz = cp[CP_KI] * e + (tau - demand) / cp[CP_TT]
+    return tau, dz, th4f_ddot, guard, raw
+
+
+def controller_system(ctrl: SafeGrip, gripper: GripperParams | None = None,
+                      name: str = "safe_grip") -> ct.NonlinearIOSystem:
+    """The safe-grip law as a python-control system.
+
+    States ``z`` (integrator, N m), ``theta4_f`` (rad), ``theta4_f_dot`` (rad/s); inputs ``theta2, theta4`` (measured, rad), ``th4_ref`` (rad),
+    ``excitation`` (N m); outputs ``tau2`` (applied, N m) and ``tau4`` (= 0).
+    """
+    cp = ctrl.as_array()
+    gp = (gripper or GripperParams()).as_array()
+
+    def updfcn(t, x, u, params):
+        _, dz, ddf, _, _ = safe_grip_core(x[0], x[1], x[2], u[0], u[1], u[2], u[3], cp, gp)
+        return np.array([dz, x[2], ddf])
+
+    def outfcn(t, x, u, params):
+        tau, _, _, _, _ = safe_grip_core(x[0], x[1], x[2], u[0], u[1], u[2], u[3], cp, gp)
+        return np.array([tau, 0.0])
+
+    return ct.nlsys(updfcn, outfcn, states=list(CONTROLLER_STATES), inputs=["theta2", "theta4", "th4_ref", "excitation"],
+                    outputs=["tau2", "tau4"], name=name)
+
+
+def _source(sig: Signal, name: str) -> ct.NonlinearIOSystem:
+    """A static system whose output is ``sig(t)``: signals enter as exact functions of time."""
+    from ._compiled import evaluate
+
+    kind, p = sig.spec()
+    return ct.nlsys(None, lambda t, x, u, params: np.array([evaluate(kind, p, t)]),
+                    inputs=0, outputs=[name], name=f"{name}_source")
+
+
+def closed_loop(ctrl: SafeGrip | OpenLoop, gripper: GripperParams | None = None) -> ct.InterconnectedSystem:
+    """Plant + controller + signal sources closed with ``control.interconnect``.
+
+    The result has no external inputs (signals are internal sources) and outputs
+    ``theta2, theta4, u, u_dot, force, tau2, tau4``. Tissue params ``c``, ``k`` pass through to
+    the plant.
+    """
+    plant = gripper_system(gripper)
+    outputs = ["gripper.theta2", "gripper.theta4", "gripper.u", "gripper.u_dot", "gripper.force"]
+    if isinstance(ctrl, SafeGrip):
+        parts = [plant, controller_system(ctrl, gripper), _source(ctrl.reference, "th4_ref"),
+                 _source(ctrl.excitation, "excitation")]
+        connections = [
+            ["gripper.tau2", "safe_grip.tau2"], ["gripper.tau4", "safe_grip.tau4"],
+            ["safe_grip.theta2", "gripper.theta2"], ["safe_grip.theta4", "gripper.theta4"],
+            ["safe_grip.th4_ref", "th4_ref_source.th4_ref"],
+            ["safe_grip.excitation", "excitation_source.excitation"],
+        ]
+        outputs += ["safe_grip.tau2", "safe_grip.tau4"]
+    elif isinstance(ctrl, OpenLoop):
+        parts = [plant, _source(ctrl.tau2, "tau2"), _source(ctrl.tau4, "tau4")]
+        connections = [["gripper.tau2", "tau2_source.tau2"], ["gripper.tau4", "tau4_source.tau4"]]
+        outputs += ["tau2_source.tau2", "tau4_source.tau4"]
+    else:
+        raise ParameterError(f"controller must be SafeGrip or OpenLoop, got {ctrl!r}")
+    names = ["theta2", "theta4", "u", "u_dot", "force", "tau2", "tau4"]
+    return ct.interconnect(parts, connections=connections, inplist=[], outlist=outputs,
+                           outputs=names, name="closed_loop")
+
+
+def grip_status(ctrl: SafeGrip, t: np.ndarray, theta4: np.ndarray, tau_raw: np.ndarray,
+                guard: np.ndarray, tolerance: float = 0.05, window: float = 0.1) -> dict:
+    """Did the safe grip reach and hold ``th4_ref``? Judged on the mean th4 over the final
+    ``window`` (a fraction of the run).
+
+    Returns a dict with ``reached`` (bool), ``status`` ('reached' | 'unreachable' | 'not settled'),
+    ``reason`` (a sentence), the final ``theta4`` and the fractions of that window spent at the
+    torque limit or on the compression guard.
+    """
+    t = np.asarray(t)
+    last = t >= t[-1] - window * (t[-1] - t[0])
+    # The mean, not the peak: an excitation added to tau2 makes th4 oscillate on purpose.
+    err = abs(float(np.mean(theta4[last])) - ctrl.th4_ref)
+    reached = bool(err <= tolerance * abs(ctrl.th4_ref))
+    saturated = float(np.mean(np.abs(tau_raw[last]) >= ctrl.tau_max))
+    guarded = float(np.mean(guard[last] > 0))
+    if reached:
+        status, reason = "reached", f"th4 holds {ctrl.th4_ref:g} rad within {tolerance:.0%}"
+    elif saturated > 0.5 or guarded > 0.5:
+        limit = "torque limit tau_max" if saturated >= guarded else "compression limit u_min"
+        status = "unreachable"
+        reason = (f"th4_ref = {ctrl.th4_ref:g} rad is unreachable: the {limit} holds jaw 4 at "
+                  f"{theta4[-1]:.3g} rad (sample too soft for this set-point; lower |th4_ref|)")
+    else:
+        status = "not settled"
+        reason = f"th4 = {theta4[-1]:.3g} rad has not settled at {ctrl.th4_ref:g} rad (run longer or retune)"
+    return {"reached": reached, "status": status, "reason": reason, "theta4_final": float(theta4[-1]),
+            "th4_ref": ctrl.th4_ref, "saturated_fraction": saturated, "guard_fraction": guarded}

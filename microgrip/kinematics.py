@@ -1,0 +1,87 @@
+"""Closed-chain kinematics of the four-bar A-B-C-D (paper eqs 3-5), pure and vectorised.
+
+The ``*_core`` functions take plain floats/arrays and only use numpy ufuncs, so the same source
+serves numpy callers (arrays) and the compiled right-hand sides (``numba.njit`` of these very
+functions, see :mod:`microgrip.dynamics`). All angles in rad, lengths in m.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba.extending import register_jitable
+
+from .params import GripperParams
+
+__all__ = ["Chain", "chain", "deformation_rate", "contact_points", "chain_core", "u_dot_core"]
+
+
+class Chain(NamedTuple):
+    """Kinematic quantities at given jaw displacements (all SI)."""
+
+    th3: np.ndarray  #: orientation of BC, rad
+    u_tilde: np.ndarray  #: actual sample length |BC|, m
+    u: np.ndarray  #: deformation u~ - u_hat, m (< 0 is compression)
+    s2: np.ndarray  #: l sin(th2~ - th3) = du~/dth2, m/rad
+    s4: np.ndarray  #: l sin(th4~ - th3) = -du~/dth4, m/rad
+
+
+@register_jitable
+def chain_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
+    """(th3, u~, u, s2, s4) from the jaw displacements; see :func:`chain`."""
+    a2 = th2_hat + th2
+    a4 = th4_hat + th4
+    x = d - l * np.cos(a2) + l * np.cos(a4)
+    y = l * np.sin(a4) - l * np.sin(a2)
+    th3 = np.arctan2(y, x)
+    u_tilde = np.sqrt(x * x + y * y)
+    s2 = l * np.sin(a2 - th3)
+    s4 = l * np.sin(a4 - th3)
+    return th3, u_tilde, u_tilde - u_hat, s2, s4
+
+
+@register_jitable
+def u_dot_core(s2, s4, th2_dot, th4_dot):
+    """Deformation rate, eq (5): u_dot = s2 th2_dot - s4 th4_dot (m/s)."""
+    return s2 * th2_dot - s4 * th4_dot
+
+
+def _geometry(g: GripperParams) -> tuple[float, float, float, float, float]:
+    return g.d, g.l, g.th2_hat, g.th4_hat, g.u_hat
+
+
+def chain(theta2, theta4, gripper: GripperParams | None = None) -> Chain:
+    """Kinematics of the closed chain, eqs (3)-(4).
+
+    Parameters
+    ----------
+    theta2, theta4 : array_like
+        Jaw displacements from the neutral configuration, rad.
+    gripper : GripperParams, optional
+        Geometry; the paper's by default.
+
+    Returns
+    -------
+    Chain
+        th3 (rad), u_tilde, u (m), s2, s4 (m/rad), broadcast to the inputs' shape.
+    """
+    g = gripper or GripperParams()
+    out = chain_core(np.asarray(theta2, float), np.asarray(theta4, float), *_geometry(g))
+    return Chain(*out)
+
+
+def deformation_rate(theta2, theta4, theta2_dot, theta4_dot, gripper: GripperParams | None = None):
+    """Sample deformation rate u_dot, m/s (eq 5; th3_dot is not needed)."""
+    ch = chain(theta2, theta4, gripper)
+    return u_dot_core(ch.s2, ch.s4, np.asarray(theta2_dot, float), np.asarray(theta4_dot, float))
+
+
+def contact_points(theta2, theta4, gripper: GripperParams | None = None):
+    """Contact points B and C, m, each of shape ``(..., 2)``; hinges are A = (0, 0), D = (d, 0)."""
+    g = gripper or GripperParams()
+    a2 = g.th2_hat + np.asarray(theta2, float)
+    a4 = g.th4_hat + np.asarray(theta4, float)
+    b = np.stack([g.l * np.cos(a2), g.l * np.sin(a2)], axis=-1)
+    c = np.stack([g.d + g.l * np.cos(a4), g.l * np.sin(a4)], axis=-1)
+    return b, c

@@ -1,0 +1,227 @@
+"""Physical parameters of the gripper and of the sample, in SI units.
+
+Everything here is a frozen dataclass validated on construction, so a bad value fails where it is
+written, with the name of the field, not deep inside a solver. python-control's ``params`` dicts
+are produced only at the boundary (:meth:`Tissue.as_params`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+try:  # Python >= 3.11
+    import tomllib
+except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+    import tomli as tomllib
+
+__all__ = [
+    "GripperParams",
+    "Tissue",
+    "TissueSchedule",
+    "PAPER_CASES",
+    "paper_case",
+    "load_toml",
+    "ParameterError",
+]
+
+
+class ParameterError(ValueError):
+    """A physically impossible or malformed parameter (the message names the field)."""
+
+
+def _check_positive(owner: str, name: str, value: float) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ParameterError(f"{owner}.{name} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ParameterError(f"{owner}.{name} must be finite, got {value!r}")
+    if value <= 0:
+        raise ParameterError(f"{owner}.{name} must be > 0 (SI units), got {value!r}")
+
+
+@dataclass(frozen=True)
+class GripperParams:
+    """Geometry and jaw dynamics of the micro-gripper (paper Tables 1 and 2).
+
+    Parameters
+    ----------
+    d : float
+        Hinge distance AD, m.
+    l : float
+        Jaw length AB = CD, m.
+    u_hat : float
+        Undeformed sample length BC, m.
+    I2, I4 : float
+        Jaw inertias about their hinges, kg m^2.
+    k2, k4 : float
+        Flexure-hinge stiffnesses, N m/rad.
+    c2, c4 : float
+        Flexure-hinge damping, N m s/rad.
+
+    Notes
+    -----
+    ``th2_hat`` is derived, ``arccos((d - u_hat) / (2 l))``, so the symmetry relation
+    ``u_hat = d - 2 l cos th2_hat`` holds exactly (Table 1 prints it rounded to 1.44 rad).
+    """
+
+    d: float = 5.47e-4
+    l: float = 1.496e-3
+    u_hat: float = 150e-6
+    I2: float = 1.25e-14
+    I4: float = 1.25e-14
+    k2: float = 0.30e-6
+    k4: float = 0.30e-6
+    c2: float = 1.24e-12
+    c4: float = 1.24e-12
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            _check_positive("GripperParams", f.name, getattr(self, f.name))
+        if self.u_hat >= self.d:
+            raise ParameterError(
+                f"GripperParams.u_hat ({self.u_hat:g} m) must be shorter than the hinge distance "
+                f"d ({self.d:g} m): the jaws lean inwards to touch the sample"
+            )
+        if self.d - self.u_hat >= 2 * self.l:
+            raise ParameterError(
+                f"GripperParams.l ({self.l:g} m) is too short: jaws of length l cannot bridge "
+                f"d - u_hat = {self.d - self.u_hat:g} m (need 2 l > d - u_hat)"
+            )
+
+    @property
+    def th2_hat(self) -> float:
+        """Neutral orientation of jaw AB, rad."""
+        return math.acos((self.d - self.u_hat) / (2.0 * self.l))
+
+    @property
+    def th4_hat(self) -> float:
+        """Neutral orientation of jaw DC, rad (pi - th2_hat by symmetry)."""
+        return math.pi - self.th2_hat
+
+    def as_array(self) -> np.ndarray:
+        """Packed constants for the compiled kernels (order fixed by ``dynamics.GP_*``)."""
+        return np.array(
+            [self.d, self.l, self.th2_hat, self.th4_hat, self.u_hat,
+             self.I2, self.I4, self.k2, self.k4, self.c2, self.c4],
+            dtype=float,
+        )
+
+    def scaled(self, factor: float, names: tuple[str, ...] = ("I2", "I4", "k2", "k4", "c2", "c4")) -> GripperParams:
+        """A copy with the named constants multiplied by ``factor`` (model-mismatch studies)."""
+        values = {f.name: getattr(self, f.name) for f in fields(self)}
+        for n in names:
+            if n not in values:
+                raise ParameterError(f"GripperParams has no field {n!r}; fields: {sorted(values)}")
+            values[n] = values[n] * factor
+        return GripperParams(**values)
+
+
+@dataclass(frozen=True)
+class Tissue:
+    """Kelvin-Voigt sample between the contact points.
+
+    Parameters
+    ----------
+    c : float
+        Sample damping, N s/m (the paper prints "N m s/rad"; the numbers are used as printed).
+    k : float
+        Sample stiffness, N/m (the paper prints "N m/rad").
+    """
+
+    c: float
+    k: float
+
+    def __post_init__(self) -> None:
+        _check_positive("Tissue", "c", self.c)
+        _check_positive("Tissue", "k", self.k)
+
+    def as_params(self) -> dict[str, float]:
+        """python-control ``params`` for the gripper system."""
+        return {"c": float(self.c), "k": float(self.k)}
+
+
+@dataclass(frozen=True)
+class TissueSchedule:
+    """Piecewise-constant tissue: ``tissues[i]`` holds from ``times[i]`` until ``times[i+1]``.
+
+    Use it when the jaw slides onto other tissue during a run. ``times[0]`` must be 0.
+    """
+
+    times: tuple[float, ...]
+    tissues: tuple[Tissue, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.times) != len(self.tissues) or not self.times:
+            raise ParameterError("TissueSchedule needs one start time per tissue (at least one)")
+        if self.times[0] != 0.0:
+            raise ParameterError(f"TissueSchedule.times[0] must be 0.0 s, got {self.times[0]!r}")
+        if any(not math.isfinite(t) for t in self.times) or any(
+            b <= a for a, b in zip(self.times, self.times[1:])
+        ):
+            raise ParameterError(f"TissueSchedule.times must be finite and increasing, got {self.times}")
+        for t in self.tissues:
+            if not isinstance(t, Tissue):
+                raise ParameterError(f"TissueSchedule.tissues must hold Tissue objects, got {t!r}")
+
+    @classmethod
+    def constant(cls, tissue: Tissue) -> TissueSchedule:
+        return cls((0.0,), (tissue,))
+
+    @classmethod
+    def switch(cls, first: Tissue, second: Tissue, at: float) -> TissueSchedule:
+        """``first`` until ``at`` seconds, then ``second``."""
+        return cls((0.0, float(at)), (first, second))
+
+    def values(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True (c, k) at each time in ``t``."""
+        idx = np.searchsorted(np.asarray(self.times), np.asarray(t, dtype=float), side="right") - 1
+        c = np.array([tis.c for tis in self.tissues])[idx]
+        k = np.array([tis.k for tis in self.tissues])[idx]
+        return c, k
+
+
+# The paper's three samples (section 5).
+PAPER_CASES: dict[int, Tissue] = {
+    1: Tissue(c=8.4e-6, k=2.5e-3),
+    2: Tissue(c=8.4e-3, k=2.5e-6),
+    3: Tissue(c=8.4e-11, k=2.5e-5),
+}
+
+
+def paper_case(n: int | str) -> Tissue:
+    """The paper's sample ``n`` (1, 2 or 3)."""
+    try:
+        return PAPER_CASES[int(n)]
+    except (KeyError, ValueError):
+        raise ParameterError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
+
+
+def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
+    """Read ``[gripper]`` and optional ``[tissue]`` tables from a TOML file.
+
+    Missing gripper fields take the paper's values; unknown keys are an error (no silent typos).
+    """
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: no such file") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+    unknown = set(data) - {"gripper", "tissue"}
+    if unknown:
+        raise ParameterError(f"{path}: unknown table(s) {sorted(unknown)}; expected [gripper] and [tissue]")
+
+    def build(cls, table: dict):
+        names = {f.name for f in fields(cls)}
+        bad = set(table) - names
+        if bad:
+            raise ParameterError(f"{path}: unknown key(s) {sorted(bad)} in [{cls.__name__}]; allowed: {sorted(names)}")
+        return cls(**table)
+
+    gripper = build(GripperParams, data.get("gripper", {}))
+    tissue = build(Tissue, data["tissue"]) if "tissue" in data else None
+    return gripper, tissue

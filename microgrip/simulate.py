@@ -1,0 +1,203 @@
+"""``simulate(...)``: one call, two engines, one DataFrame schema (SI units).
+
+Engines
+-------
+``control``
+    python-control's ``input_output_response`` on the interconnected system of
+    :func:`microgrip.controller.closed_loop` (scipy's Radau, tolerances set per state).
+``fast``
+    The same closed loop, compiled by numba (the same kernels), integrated by LSODA through
+    ``scipy.integrate.odeint``. Chosen by measurement (``benchmarks/bench_simulation.py``): LSODA's
+    Fortran loop calls the compiled right-hand side at ~3 us a call and switches to BDF where
+    paper case 2 is stiff, while solve_ivp's Radau/BDF spend ~100 us of Python per step.
+
+Both engines integrate segment by segment, restarting at every tissue change and at every jump
+of an input signal, and at each whole second (deterministic restart points, and a progress bar
+that moves). Tolerances: ``rtol`` relative, and absolute ``rtol * STATE_SCALE`` per state, because
+these states (~1e-3 rad, ~1e-9 N m) are far below scipy's default ``atol`` of 1e-6.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import scipy.integrate
+from tqdm.auto import tqdm
+
+from .controller import OpenLoop, SafeGrip, closed_loop, grip_status, safe_grip_core
+from .dynamics import accelerations_core
+from .measure import Noise, apply_noise
+from .params import GripperParams, ParameterError, Tissue, TissueSchedule
+
+__all__ = ["simulate", "ENGINES", "COLUMNS", "STATE_SCALE"]
+
+ENGINES = ("fast", "control")
+COLUMNS = ("t", "theta2", "theta4", "theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot",
+           "tau2", "tau4", "u", "u_dot", "force", "c_true", "k_true")
+#: Typical magnitude of each state, atol = rtol * scale: theta2, theta4 (rad), their rates (rad/s),
+#: the controller's integrator (N m), filtered theta4 (rad) and its rate (rad/s).
+STATE_SCALE = np.array([1e-5, 1e-5, 1e-3, 1e-3, 1e-11, 1e-5, 1e-3])
+N_STATES = len(STATE_SCALE)
+_RESTART_EVERY = 1.0  # s
+
+
+def _segments(duration: float, schedule: TissueSchedule, jumps: np.ndarray) -> np.ndarray:
+    cuts = [0.0, duration, *schedule.times, *jumps, *np.arange(_RESTART_EVERY, duration, _RESTART_EVERY)]
+    cuts = np.unique(np.clip(np.asarray(cuts, float), 0.0, duration))
+    return cuts
+
+
+def _signals(ctrl: SafeGrip | OpenLoop):
+    if isinstance(ctrl, SafeGrip):
+        return 1, ctrl.reference, ctrl.excitation
+    return 0, ctrl.tau2, ctrl.tau4
+
+
+def _validate(duration, rate, engine, rtol, ctrl, tissue):
+    for name, v in (("duration", duration), ("rate", rate), ("rtol", rtol)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            raise ParameterError(f"simulate: {name} must be a positive finite number, got {v!r}")
+    if engine not in ENGINES:
+        raise ParameterError(f"simulate: unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if not isinstance(ctrl, (SafeGrip, OpenLoop)):
+        raise ParameterError(f"simulate: controller must be SafeGrip or OpenLoop, got {ctrl!r}")
+    if isinstance(tissue, Tissue):
+        return TissueSchedule.constant(tissue)
+    if isinstance(tissue, TissueSchedule):
+        return tissue
+    raise ParameterError(f"simulate: tissue must be a Tissue or TissueSchedule, got {tissue!r}")
+
+
+def _integrate_fast(seg_times, x0, gp, tis, mode, cp, sig_a, sig_b, rtol):
+    from . import _compiled
+
+    k_a, p_a = sig_a.spec()
+    k_b, p_b = sig_b.spec()
+    args = (gp, tis.c, tis.k, mode, cp, k_a, p_a, k_b, p_b)
+    y, info = scipy.integrate.odeint(_compiled.closed_loop_rhs, x0, seg_times, args=args, tfirst=True,
+                                     rtol=rtol, atol=rtol * STATE_SCALE, mxstep=1_000_000,
+                                     full_output=True)
+    if info["message"] != "Integration successful.":
+        raise RuntimeError(f"fast engine: LSODA failed between t = {seg_times[0]:g} and {seg_times[-1]:g} s: "
+                           f"{info['message']}")
+    return y
+
+
+def _integrate_control(seg_times, x0, sys, mode, tis, rtol):
+    import control as ct
+
+    n_states = N_STATES if mode == 1 else 4
+    kwargs = {"rtol": rtol, "atol": rtol * STATE_SCALE[:n_states]}
+    resp = ct.input_output_response(sys, seg_times, 0.0, x0[:n_states], params=tis.as_params(),
+                                    solve_ivp_method="Radau", solve_ivp_kwargs=kwargs)
+    states = np.asarray(resp.states).T
+    if n_states == 4:
+        states = np.column_stack([states, np.zeros((len(seg_times), N_STATES - 4))])
+    return states
+
+
+def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | None = None, *,
+             gripper: GripperParams | None = None, duration: float = 10.0, rate: float = 10_000.0,
+             engine: str = "fast", noise: Noise | None = None, initial_state=None, rtol: float = 1e-9,
+             progress: bool = False) -> pd.DataFrame:
+    """Simulate the gripper pinching a sample and return the measurement table.
+
+    Parameters
+    ----------
+    tissue : Tissue or TissueSchedule
+        The sample (c N s/m, k N/m), or a schedule of samples over time.
+    controller : SafeGrip or OpenLoop, optional
+        The safe-grip controller (default) or directly given torques.
+    gripper : GripperParams, optional
+        The paper's gripper by default.
+    duration : float
+        Simulated time, s.
+    rate : float
+        Output sample rate, Hz (default 10 kHz).
+    engine : {'fast', 'control'}
+        Integration engine (see module docstring); both give the same trajectory to ~1e-7.
+    noise : Noise, optional
+        Measurement noise on theta2, theta4 (and optionally tau2, tau4); the clean values are
+        kept in ``<channel>_true`` columns.
+    initial_state : array_like, optional
+        (theta2, theta4 rad, theta2_dot, theta4_dot rad/s); the neutral configuration at rest by
+        default.
+    rtol : float
+        Relative tolerance; absolute tolerances are ``rtol * STATE_SCALE``.
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Columns :data:`COLUMNS` (SI units), plus ``<channel>_true`` for noisy channels.
+        ``df.attrs`` holds ``engine``, ``controller`` and, under the safe grip, ``grip``: whether
+        th4_ref was reached, or why not (:func:`microgrip.controller.grip_status`).
+    """
+    ctrl = SafeGrip() if controller is None else controller
+    schedule = _validate(duration, rate, engine, rtol, ctrl, tissue)
+    g = gripper or GripperParams()
+    if noise is not None and not isinstance(noise, Noise):
+        raise ParameterError(f"simulate: noise must be a Noise or None, got {noise!r}")
+    x = np.zeros(N_STATES)
+    if initial_state is not None:
+        x0 = np.asarray(initial_state, float).ravel()
+        if x0.shape != (4,) or not np.isfinite(x0).all():
+            raise ParameterError("simulate: initial_state must be 4 finite numbers (theta2, theta4, rates)")
+        x[:4] = x0
+
+    n = int(round(duration * rate)) + 1
+    t = np.arange(n) / rate
+    mode, sig_a, sig_b = _signals(ctrl)
+    jumps = np.concatenate([sig_a.breakpoints(), sig_b.breakpoints()])
+    cuts = _segments(float(t[-1]), schedule, jumps[(jumps > 0) & (jumps < t[-1])])
+    gp = g.as_array()
+    cp = ctrl.as_array() if mode == 1 else SafeGrip().as_array()
+    sys = closed_loop(ctrl, g) if engine == "control" else None
+
+    states = np.empty((n, N_STATES))
+    states[0] = x
+    bar = tqdm(total=float(t[-1]), unit="sim s", disable=not progress, leave=False,
+               bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        inside = np.nonzero((t > a) & (t <= b))[0]
+        seg_times = np.concatenate([[a], t[inside]])
+        if seg_times[-1] < b:
+            seg_times = np.append(seg_times, b)
+        tis = schedule.tissues[int(np.searchsorted(schedule.times, a, side="right")) - 1]
+        if engine == "fast":
+            y = _integrate_fast(seg_times, x, gp, tis, mode, cp, sig_a, sig_b, rtol)
+        else:
+            y = _integrate_control(seg_times, x, sys, mode, tis, rtol)
+        states[inside] = y[1:1 + len(inside)]
+        x = y[-1]
+        bar.update(b - a)
+    bar.close()
+    if not np.isfinite(states).all():
+        raise RuntimeError("simulation produced non-finite states: check the parameters")
+    return _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise)
+
+
+def _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise) -> pd.DataFrame:
+    th2, th4, w2, w4, z, th4f, th4f_dot = states.T
+    gp = g.as_array()
+    a_val, b_val = sig_a(t), sig_b(t)
+    attrs: dict = {"engine": engine, "controller": type(ctrl).__name__}
+    if mode == 1:
+        tau2, _, _, guard, raw = safe_grip_core(z, th4f, th4f_dot, th2, th4, a_val, b_val, ctrl.as_array(), gp)
+        tau4 = np.zeros_like(t)
+        attrs["grip"] = grip_status(ctrl, t, th4, raw, guard)
+    else:
+        tau2, tau4 = a_val, b_val
+    c_true, k_true = schedule.values(t)
+    a2, a4, u, ud, f = accelerations_core(th2, th4, w2, w4, tau2, tau4, c_true, k_true, gp)
+    df = pd.DataFrame({
+        "t": t, "theta2": th2, "theta4": th4, "theta2_dot": w2, "theta4_dot": w4,
+        "theta2_ddot": a2, "theta4_ddot": a4, "tau2": tau2, "tau4": tau4, "u": u, "u_dot": ud,
+        "force": f, "c_true": c_true, "k_true": k_true,
+    })
+    df = apply_noise(df, noise)
+    df.attrs.update(attrs)
+    return df
