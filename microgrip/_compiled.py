@@ -14,7 +14,7 @@ from . import dynamics as _dynamics
 from . import kinematics as _kinematics
 from . import signals as _signals
 
-_jit = numba.njit(cache=True, fastmath=False)
+_jit = numba.njit(cache=False)
 
 chain = _jit(_kinematics.chain_core)
 u_dot = _jit(_kinematics.u_dot_core)
@@ -61,3 +61,48 @@ def closed_loop_rhs(t, x, gp, c, k, mode, cp, k_a, p_a, k_b, p_b):
     dx[2] = a2
     dx[3] = a4
     return dx
+
+
+def pack(gp, c, k, mode, cp, sig_a, sig_b):
+    """All constants of one closed-loop segment in one float array.
+
+    LSODA calls the right-hand side through Python; numba's dispatcher type-checks every argument,
+    so one array instead of nine halves the cost of a call.
+    """
+    k_a, p_a = sig_a
+    k_b, p_b = sig_b
+    head = np.array([c, k, mode, k_a, len(p_a), k_b, len(p_b)], dtype=float)
+    return np.concatenate([head, gp, cp, p_a, p_b])
+
+
+@_jit
+def packed_rhs(t, x, q):
+    """:func:`closed_loop_rhs` on a :func:`pack`-ed constant array."""
+    na, nb = int(q[4]), int(q[6])
+    gp = q[7:18]
+    cp = q[18:25]
+    p_a = q[25:25 + na]
+    p_b = q[25 + na:25 + na + nb]
+    return closed_loop_rhs(t, x, gp, q[0], q[1], int(q[2]), cp, int(q[3]), p_a, int(q[5]), p_b)
+
+
+@_jit
+def packed_jac(t, x, q):
+    """Jacobian d(rhs)/dx by central differences, in compiled code (one Python call, not 14)."""
+    n = x.shape[0]
+    jac = np.empty((n, n))
+    xp = x.copy()
+    for j in range(n):
+        h = 1e-7 * max(abs(x[j]), _JAC_SCALE[j])
+        xp[j] = x[j] + h
+        fp = packed_rhs(t, xp, q)
+        xp[j] = x[j] - h
+        fm = packed_rhs(t, xp, q)
+        xp[j] = x[j]
+        for i in range(n):
+            jac[i, j] = (fp[i] - fm[i]) / (2.0 * h)
+    return jac
+
+
+# Typical state magnitudes for the difference steps (same order as simulate.STATE_SCALE).
+_JAC_SCALE = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])

@@ -36,6 +36,8 @@ __all__ = ["SafeGrip", "OpenLoop", "safe_grip_core", "controller_system", "close
 
 # Index of each setting in SafeGrip.as_array().
 CP_KP, CP_KI, CP_TT, CP_TAUMAX, CP_UMIN, CP_KG, CP_WF = range(7)
+#: Width of the compression guard's smooth onset, as a fraction of |u_min|.
+GUARD_WIDTH = 0.002
 #: Controller states: integrator (N m), filtered th4 (rad) and its rate (rad/s).
 CONTROLLER_STATES = ("z", "theta4_f", "theta4_f_dot")
 
@@ -136,7 +138,11 @@ def safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp):
     wf = cp[CP_WF]
     th4f_ddot = wf * wf * (th4 - th4f) - 2.0 * wf * th4f_dot
     demand = cp[CP_KP] * e + z + excitation
-    guard = cp[CP_KG] * np.maximum(cp[CP_UMIN] - u, 0.0)
+    # Softplus instead of max(x, 0): a kink at u = u_min, crossed twice per dither period, costs a
+    # stiff solver ~20x in steps; the smooth ramp (width GUARD_WIDTH |u_min|) costs nothing.
+    excess = cp[CP_UMIN] - u
+    width = GUARD_WIDTH * -cp[CP_UMIN]
+    guard = cp[CP_KG] * (np.maximum(excess, 0.0) + width * np.log1p(np.exp(-np.abs(excess) / width)))
     raw = demand + guard
     tau = np.minimum(np.maximum(raw, -cp[CP_TAUMAX]), cp[CP_TAUMAX])
     dz = cp[CP_KI] * e + (tau - demand) / cp[CP_TT]
@@ -205,30 +211,43 @@ def closed_loop(ctrl: SafeGrip | OpenLoop, gripper: GripperParams | None = None)
 
 
 def grip_status(ctrl: SafeGrip, t: np.ndarray, theta4: np.ndarray, tau_raw: np.ndarray,
-                guard: np.ndarray, tolerance: float = 0.05, window: float = 0.1) -> dict:
-    """Did the safe grip reach and hold ``th4_ref``? Judged on the mean th4 over the final
-    ``window`` (a fraction of the run).
+                u: np.ndarray, tolerance: float = 0.05, window: float = 0.1) -> dict:
+    """Did the safe grip reach and *hold* ``th4_ref``? Judged over the final ``window`` (a fraction
+    of the run) on the mean th4 (an excitation makes th4 oscillate on purpose) and on the drift of
+    the torque: a viscous sample can hold th4 for a while only because jaw 2 keeps closing (creep),
+    which is not a steady grip.
 
-    Returns a dict with ``reached`` (bool), ``status`` ('reached' | 'unreachable' | 'not settled'),
-    ``reason`` (a sentence), the final ``theta4`` and the fractions of that window spent at the
-    torque limit or on the compression guard.
+    Returns a dict with ``reached`` (bool), ``status`` ('reached' | 'unreachable' | 'creeping' |
+    'not settled'), ``reason`` (a sentence), the final ``theta4`` and the fractions of that window
+    spent at the torque limit or on the compression guard.
     """
     t = np.asarray(t)
     last = t >= t[-1] - window * (t[-1] - t[0])
-    # The mean, not the peak: an excitation added to tau2 makes th4 oscillate on purpose.
     err = abs(float(np.mean(theta4[last])) - ctrl.th4_ref)
-    reached = bool(err <= tolerance * abs(ctrl.th4_ref))
-    saturated = float(np.mean(np.abs(tau_raw[last]) >= ctrl.tau_max))
-    guarded = float(np.mean(guard[last] > 0))
-    if reached:
+    on_target = err <= tolerance * abs(ctrl.th4_ref)
+    half = len(np.nonzero(last)[0]) // 2
+    tau_last = tau_raw[last]
+    drift = abs(float(np.mean(tau_last[half:]) - np.mean(tau_last[:half])))
+    steady = drift <= tolerance * max(abs(float(np.mean(tau_last))), 1e-30)
+    saturated = float(np.mean(np.abs(tau_last) >= ctrl.tau_max))
+    # the guard holds u a few onset widths short of u_min (the integrator tracks the guard torque)
+    guarded = float(np.mean(u[last] <= ctrl.u_min * (1.0 - 10 * GUARD_WIDTH)))
+    span = (t[-1] - t[0]) * window
+    if on_target and steady:
         status, reason = "reached", f"th4 holds {ctrl.th4_ref:g} rad within {tolerance:.0%}"
     elif saturated > 0.5 or guarded > 0.5:
         limit = "torque limit tau_max" if saturated >= guarded else "compression limit u_min"
         status = "unreachable"
         reason = (f"th4_ref = {ctrl.th4_ref:g} rad is unreachable: the {limit} holds jaw 4 at "
                   f"{theta4[-1]:.3g} rad (sample too soft for this set-point; lower |th4_ref|)")
+    elif on_target:
+        status = "creeping"
+        rate = drift / (span / 2)
+        reason = (f"th4 is at {ctrl.th4_ref:g} rad only while jaw 2 keeps closing (torque drifting "
+                  f"{rate:.2g} N m/s): a viscous sample creeps; no steady grip within the limits")
     else:
         status = "not settled"
         reason = f"th4 = {theta4[-1]:.3g} rad has not settled at {ctrl.th4_ref:g} rad (run longer or retune)"
-    return {"reached": reached, "status": status, "reason": reason, "theta4_final": float(theta4[-1]),
-            "th4_ref": ctrl.th4_ref, "saturated_fraction": saturated, "guard_fraction": guarded}
+    return {"reached": bool(on_target and steady), "status": status, "reason": reason,
+            "theta4_final": float(theta4[-1]), "th4_ref": ctrl.th4_ref,
+            "saturated_fraction": saturated, "guard_fraction": guarded}

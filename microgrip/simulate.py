@@ -31,16 +31,19 @@ from .dynamics import accelerations_core
 from .measure import Noise, apply_noise
 from .params import GripperParams, ParameterError, Tissue, TissueSchedule
 
-__all__ = ["simulate", "ENGINES", "COLUMNS", "STATE_SCALE"]
+__all__ = ["simulate", "ENGINES", "COLUMNS", "STATE_SCALE", "DEFAULT_RTOL"]
 
 ENGINES = ("fast", "control")
 COLUMNS = ("t", "theta2", "theta4", "theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot",
            "tau2", "tau4", "u", "u_dot", "force", "c_true", "k_true")
 #: Typical magnitude of each state, atol = rtol * scale: theta2, theta4 (rad), their rates (rad/s),
 #: the controller's integrator (N m), filtered theta4 (rad) and its rate (rad/s).
-STATE_SCALE = np.array([1e-5, 1e-5, 1e-3, 1e-3, 1e-11, 1e-5, 1e-3])
+STATE_SCALE = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])
 N_STATES = len(STATE_SCALE)
 _RESTART_EVERY = 1.0  # s
+#: Default relative tolerance per engine: Radau through python-control costs ~45 s per simulated
+#: second at 1e-7 already, and is within 2e-7 of a 1e-11 reference there.
+DEFAULT_RTOL = {"fast": 1e-9, "control": 1e-7}
 
 
 def _segments(duration: float, schedule: TissueSchedule, jumps: np.ndarray) -> np.ndarray:
@@ -73,10 +76,9 @@ def _validate(duration, rate, engine, rtol, ctrl, tissue):
 def _integrate_fast(seg_times, x0, gp, tis, mode, cp, sig_a, sig_b, rtol):
     from . import _compiled
 
-    k_a, p_a = sig_a.spec()
-    k_b, p_b = sig_b.spec()
-    args = (gp, tis.c, tis.k, mode, cp, k_a, p_a, k_b, p_b)
-    y, info = scipy.integrate.odeint(_compiled.closed_loop_rhs, x0, seg_times, args=args, tfirst=True,
+    q = _compiled.pack(gp, tis.c, tis.k, mode, cp, sig_a.spec(), sig_b.spec())
+    y, info = scipy.integrate.odeint(_compiled.packed_rhs, x0, seg_times, args=(q,), tfirst=True,
+                                     Dfun=_compiled.packed_jac,
                                      rtol=rtol, atol=rtol * STATE_SCALE, mxstep=1_000_000,
                                      full_output=True)
     if info["message"] != "Integration successful.":
@@ -100,7 +102,7 @@ def _integrate_control(seg_times, x0, sys, mode, tis, rtol):
 
 def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | None = None, *,
              gripper: GripperParams | None = None, duration: float = 10.0, rate: float = 10_000.0,
-             engine: str = "fast", noise: Noise | None = None, initial_state=None, rtol: float = 1e-9,
+             engine: str = "fast", noise: Noise | None = None, initial_state=None, rtol: float | None = None,
              progress: bool = False) -> pd.DataFrame:
     """Simulate the gripper pinching a sample and return the measurement table.
 
@@ -124,8 +126,9 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
     initial_state : array_like, optional
         (theta2, theta4 rad, theta2_dot, theta4_dot rad/s); the neutral configuration at rest by
         default.
-    rtol : float
-        Relative tolerance; absolute tolerances are ``rtol * STATE_SCALE``.
+    rtol : float, optional
+        Relative tolerance; absolute tolerances are ``rtol * STATE_SCALE``. Default
+        :data:`DEFAULT_RTOL` of the engine (both agree to ~1e-7 of the signal at their defaults).
     progress : bool
         Show a progress bar.
 
@@ -137,6 +140,7 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
         th4_ref was reached, or why not (:func:`microgrip.controller.grip_status`).
     """
     ctrl = SafeGrip() if controller is None else controller
+    rtol = DEFAULT_RTOL.get(engine, 1e-9) if rtol is None else rtol
     schedule = _validate(duration, rate, engine, rtol, ctrl, tissue)
     g = gripper or GripperParams()
     if noise is not None and not isinstance(noise, Noise):
@@ -186,13 +190,14 @@ def _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise) -> p
     a_val, b_val = sig_a(t), sig_b(t)
     attrs: dict = {"engine": engine, "controller": type(ctrl).__name__}
     if mode == 1:
-        tau2, _, _, guard, raw = safe_grip_core(z, th4f, th4f_dot, th2, th4, a_val, b_val, ctrl.as_array(), gp)
+        tau2, _, _, _, raw = safe_grip_core(z, th4f, th4f_dot, th2, th4, a_val, b_val, ctrl.as_array(), gp)
         tau4 = np.zeros_like(t)
-        attrs["grip"] = grip_status(ctrl, t, th4, raw, guard)
     else:
         tau2, tau4 = a_val, b_val
     c_true, k_true = schedule.values(t)
     a2, a4, u, ud, f = accelerations_core(th2, th4, w2, w4, tau2, tau4, c_true, k_true, gp)
+    if mode == 1:
+        attrs["grip"] = grip_status(ctrl, t, th4, raw, u)
     df = pd.DataFrame({
         "t": t, "theta2": th2, "theta4": th4, "theta2_dot": w2, "theta4_dot": w4,
         "theta2_ddot": a2, "theta4_ddot": a4, "tau2": tau2, "tau4": tau4, "u": u, "u_dot": ud,

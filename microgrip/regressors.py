@@ -1,0 +1,359 @@
+"""Linear-in-parameters regression of the sample's (c, k), paper eqs (6)-(9).
+
+From a measurement table (angles, torques and, when a simulation provides them, exact rates and
+accelerations) and the gripper constants the estimator *believes*, this module builds::
+
+    y1 = I2 th2_ddot + c2 th2_dot + k2 th2 - tau2 = -s2 (u_dot, u) . (c, k)
+    y2 = I4 th4_ddot + c4 th4_dot + k4 th4 - tau4 = +s4 (u_dot, u) . (c, k)
+
+for joint 1, joint 2 or both (stacked). The kinematics come from :mod:`microgrip.kinematics`.
+
+When rates and accelerations are not measured (the realistic case), they are derived from the
+noisy angles with a Savitzky-Golay differentiator, and the *same* filter is applied to every other
+term of the regression, torques included (state-variable-filter principle): both sides of
+``y = phi^T w`` then see one linear filter ``L``, so ``L[y] = L[phi]^T w`` still holds exactly for
+the linear terms, and to first order in the angles (~1e-4 rad, relative error ~1e-4) for the
+kinematic products, which are evaluated on the smoothed angles.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import pandas as pd
+import scipy.signal
+
+from .kinematics import chain, deformation_rate
+from .params import GripperParams
+
+__all__ = [
+    "RegressorError",
+    "MissingColumnError",
+    "NonFiniteDataError",
+    "TimeAxisError",
+    "Differentiator",
+    "Regression",
+    "JOINTS",
+    "MEASURED_COLUMNS",
+    "DERIVATIVE_COLUMNS",
+    "joint_rows",
+    "validate_measurements",
+    "regressors",
+    "build_regression",
+    "long_run_variance",
+]
+
+#: Accepted values of ``joints``: joint 1 (actuated jaw, eq 1), joint 2 (passive jaw, eq 2), both.
+JOINTS = ("1", "2", "both")
+#: Columns every measurement table must hold (s, rad, rad, N m, N m).
+MEASURED_COLUMNS = ("t", "theta2", "theta4", "tau2", "tau4")
+#: Optional exact rates (rad/s) and accelerations (rad/s^2), e.g. from :func:`microgrip.simulate.simulate`.
+DERIVATIVE_COLUMNS = ("theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot")
+
+
+class RegressorError(ValueError):
+    """A measurement table or setting the regression cannot use (the message says how to fix it)."""
+
+
+class MissingColumnError(RegressorError):
+    """A required column is absent."""
+
+
+class NonFiniteDataError(RegressorError):
+    """A column holds NaN or infinity."""
+
+
+class TimeAxisError(RegressorError):
+    """The time axis is too short, not strictly increasing or not evenly sampled."""
+
+
+@dataclass(frozen=True)
+class Differentiator:
+    """Savitzky-Golay smoothing followed by exact-in-band differentiation.
+
+    One smoothing filter ``L`` (a Savitzky-Golay fit of ``polyorder`` over ``window_s``) is
+    applied to every signal of the regression, angles and torques alike; rates and accelerations
+    are then the derivatives of the *smoothed* angles, taken with the 5-point Savitzky-Golay
+    stencil (``savgol_filter(..., 5, 4, deriv=1|2)``, i.e. the 4th-order central difference,
+    relative error ``(w dt)^4 / 30``: 8e-6 at 200 Hz and 10 kHz). So every term is
+    ``L`` applied to the true term and ``L[y] = L[phi]^T w`` holds in the interior of the record.
+    (Independent Savitzky-Golay fits for the value, rate and acceleration do not commute with
+    differentiation: their frequency responses differ near the corner, and on the realistic case
+    of the test suite this biased c by -25 % at an 8 ms window.)
+
+    Parameters
+    ----------
+    window_s : float
+        Window length of the smoothing fit, s. Converted to the nearest odd number of samples
+        (at least ``polyorder + 2``, and at least 5) for the data's sample period.
+    polyorder : int
+        Degree of the local polynomial, 0..8.
+
+    Notes
+    -----
+    The window trades noise against bias. A longer window averages more samples, so less noise
+    reaches the rates and (much more so, noise gain ~ frequency^2) the accelerations, and the
+    errors-in-variables bias that noisy regressors cause shrinks with it. But the filter's gain
+    falls off above roughly ``f_c ~ (polyorder + 1) / (1.6 window_s)`` Hz: content above
+    ``f_c``, and the information on c and k it carries, is lost, and the kinematic products
+    (evaluated on smoothed angles) are consistent only to first order in the angles. The
+    attenuation itself cancels, since both sides of the regression lose the same. Rule of thumb:
+    keep ``f_c`` at 1.5-3 times the highest excitation frequency ``f_max``, i.e.
+    ``window_s ~ (polyorder + 1) / (2.5 ... 5 f_max)``. The default (5 ms, cubic) gives
+    ``f_c ~ 500 Hz``, suited to excitation up to ~200-300 Hz sampled at >= 5 kHz.
+
+    The first and last ``margin(dt)`` samples, where the fit is one-sided and the filter is not
+    one time-invariant operator, are dropped from the regression.
+    """
+
+    window_s: float = 0.005
+    polyorder: int = 3
+
+    def __post_init__(self) -> None:
+        w = self.window_s
+        number = isinstance(w, (int, float, np.floating)) and not isinstance(w, bool)
+        if not number or not math.isfinite(w) or w <= 0:
+            raise RegressorError(f"Differentiator.window_s must be a positive window length in s, got {w!r}")
+        p = self.polyorder
+        if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or not 0 <= p <= 8:
+            raise RegressorError(f"Differentiator.polyorder must be an integer in 0..8, got {p!r}")
+
+    def window_samples(self, dt: float) -> int:
+        """Odd window length in samples for the sample period ``dt`` (s)."""
+        n = max(int(round(self.window_s / dt)), int(self.polyorder) + 2, 5)
+        return n if n % 2 == 1 else n + 1
+
+    def margin(self, dt: float) -> int:
+        """Samples dropped at each end of the record (half the window plus the stencil's 2)."""
+        return self.window_samples(dt) // 2 + 2
+
+    def apply(self, x: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Smoothed ``x`` and its first and second time derivatives along axis 0 (full length).
+
+        Parameters
+        ----------
+        x : numpy.ndarray
+            Samples along axis 0, evenly spaced by ``dt`` s.
+        dt : float
+            Sample period, s.
+
+        Returns
+        -------
+        (smooth, rate, acceleration) : tuple of numpy.ndarray
+            In the units of ``x``, ``x``/s and ``x``/s^2. The first and last :meth:`margin`
+            samples are one-sided fits: do not use them in a regression.
+        """
+        n = self.window_samples(dt)
+        if x.shape[0] < n + 4:
+            raise TimeAxisError(
+                f"the Savitzky-Golay window ({n} samples = {self.window_s:g} s) needs at least "
+                f"{n + 4} samples, "
+                f"the data has {x.shape[0]}: record longer or shorten Differentiator.window_s"
+            )
+        smooth = scipy.signal.savgol_filter(x, n, int(self.polyorder), axis=0, mode="interp")
+        rate = scipy.signal.savgol_filter(smooth, 5, 4, deriv=1, delta=dt, axis=0, mode="interp")
+        acc = scipy.signal.savgol_filter(smooth, 5, 4, deriv=2, delta=dt, axis=0, mode="interp")
+        return smooth, rate, acc
+
+
+class Regression(NamedTuple):
+    """The regression of one run (SI units).
+
+    ``y`` has shape (n, m) (N m), ``phi`` shape (n, m, 2): column 0 multiplies c (N s/m, so it is
+    in m^2/s), column 1 multiplies k (N/m, column in m^2). ``derived`` tells whether rates and
+    accelerations came from the differentiator (True) or from exact columns (False).
+    """
+
+    t: np.ndarray
+    y: np.ndarray
+    phi: np.ndarray
+    joints: str
+    derived: bool
+    index: np.ndarray  #: row positions in the measurement table of each regression sample
+
+
+def joint_rows(joints: str) -> tuple[int, ...]:
+    """Row indices (0 = joint 1, 1 = joint 2) for ``joints`` in :data:`JOINTS`."""
+    if joints == "1":
+        return (0,)
+    if joints == "2":
+        return (1,)
+    if joints == "both":
+        return (0, 1)
+    raise RegressorError(f"joints must be one of {', '.join(repr(j) for j in JOINTS)}, got {joints!r}")
+
+
+def validate_measurements(data: pd.DataFrame, columns=MEASURED_COLUMNS, *, rel_tol: float = 1e-6) -> float:
+    """Check a measurement table and return its sample period, s.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        The table; not modified.
+    columns : sequence of str
+        Columns that must be present, numeric and finite.
+    rel_tol : float
+        Allowed deviation of each time step from the median step, relative to it.
+
+    Returns
+    -------
+    float
+        The (median) sample period dt, s.
+
+    Raises
+    ------
+    MissingColumnError, NonFiniteDataError, TimeAxisError
+        With a message saying which column or row is at fault and how to fix it.
+    """
+    if not isinstance(data, pd.DataFrame):
+        raise RegressorError(f"measurements must be a pandas DataFrame, got {type(data).__name__}")
+    missing = [c for c in columns if c not in data.columns]
+    if missing:
+        raise MissingColumnError(
+            f"measurement table lacks column(s) {', '.join(missing)}; it needs {', '.join(columns)} "
+            f"(SI units: s, rad, N m); has {', '.join(map(str, data.columns))}"
+        )
+    for c in columns:
+        try:
+            col = data[c].to_numpy(dtype=float)
+        except (TypeError, ValueError):
+            msg = f"column {c!r} is not numeric: convert it to floats (SI units)"
+            raise NonFiniteDataError(msg) from None
+        bad = ~np.isfinite(col)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise NonFiniteDataError(
+                f"column {c!r} holds {int(bad.sum())} NaN/infinite value(s), first at row {i} "
+                f"(t = {data['t'].iloc[i] if 't' in data.columns else '?'}): drop or interpolate them first"
+            )
+    t = data["t"].to_numpy(dtype=float)
+    if len(t) < 3:
+        raise TimeAxisError(f"need at least 3 samples, got {len(t)}")
+    dts = np.diff(t)
+    if np.any(dts <= 0):
+        i = int(np.argmax(dts <= 0))
+        raise TimeAxisError(
+            f"time axis must increase strictly: t[{i + 1}] = {t[i + 1]!r} s follows t[{i}] = {t[i]!r} s; "
+            "sort the table by t and drop duplicate rows"
+        )
+    dt = float(np.median(dts))
+    dev = np.abs(dts - dt)
+    if np.any(dev > rel_tol * dt):
+        i = int(np.argmax(dev))
+        raise TimeAxisError(
+            f"time axis must be evenly sampled: step {i} is {dts[i]:.6g} s against a median of {dt:.6g} s "
+            f"(tolerance {rel_tol:g} relative); resample the data onto a uniform grid first"
+        )
+    return dt
+
+
+def build_regression(data: pd.DataFrame, gripper: GripperParams | None = None, *, joints: str = "both",
+                     differentiator: Differentiator | None = None) -> Regression:
+    """Regression ``y = phi^T (c, k)`` of paper eqs (7)-(8) from a measurement table.
+
+    Parameters
+    ----------
+    data : pandas.DataFrame
+        Columns ``t`` (s, uniform), ``theta2``, ``theta4`` (rad), ``tau2``, ``tau4`` (N m), and
+        optionally the exact ``theta2_dot, theta4_dot`` (rad/s), ``theta2_ddot, theta4_ddot``
+        (rad/s^2). Not modified.
+    gripper : GripperParams, optional
+        The constants the estimator believes; the paper's by default.
+    joints : {'1', '2', 'both'}
+        Which equations: 1 (actuated jaw), 2 (passive jaw) or both stacked (rows 1 then 2).
+    differentiator : Differentiator, optional
+        If given, rates and accelerations are always derived with it (exact columns, if any, are
+        ignored). If None, the exact columns are used when all four are present, else they are
+        derived with ``Differentiator()``; a partial set is ignored rather than mixed with
+        derived ones (mixing filtered and unfiltered terms would bias the fit).
+
+    Returns
+    -------
+    Regression
+        ``t`` (n,), ``y`` (n, m), ``phi`` (n, m, 2), with m = 1 or 2. With derived rates the
+        first and last :meth:`Differentiator.margin` samples are dropped (one-sided fits), so
+        ``t`` starts half a window after the data.
+    """
+    rows = joint_rows(joints)
+    g = gripper if gripper is not None else GripperParams()
+    if not isinstance(g, GripperParams):
+        raise RegressorError(f"gripper must be a GripperParams, got {g!r}")
+    if differentiator is not None and not isinstance(differentiator, Differentiator):
+        raise RegressorError(f"differentiator must be a Differentiator or None, got {differentiator!r}")
+    have_exact = all(c in data.columns for c in DERIVATIVE_COLUMNS)
+    derive = differentiator is not None or not have_exact
+    cols = MEASURED_COLUMNS if derive else MEASURED_COLUMNS + DERIVATIVE_COLUMNS
+    dt = validate_measurements(data, cols)
+    t = data["t"].to_numpy(dtype=float).copy()
+    raw = np.column_stack([data[c].to_numpy(dtype=float) for c in ("theta2", "theta4", "tau2", "tau4")])
+    keep = slice(None)
+    if derive:
+        diff = differentiator if differentiator is not None else Differentiator()
+        smooth, rate, acc = diff.apply(raw, dt)  # the same filter on angles and torques
+        th2, th4, tau2, tau4 = smooth.T
+        w2, w4 = rate[:, :2].T
+        a2, a4 = acc[:, :2].T
+        m = diff.margin(dt)
+        keep = slice(m, len(t) - m)
+    else:
+        th2, th4, tau2, tau4 = raw.T
+        w2, w4, a2, a4 = (data[c].to_numpy(dtype=float) for c in DERIVATIVE_COLUMNS)
+    ch = chain(th2, th4, g)
+    ud = deformation_rate(th2, th4, w2, w4, g)
+    y_all = (g.I2 * a2 + g.c2 * w2 + g.k2 * th2 - tau2,
+             g.I4 * a4 + g.c4 * w4 + g.k4 * th4 - tau4)
+    phi_all = (np.column_stack([-ch.s2 * ud, -ch.s2 * ch.u]),
+               np.column_stack([ch.s4 * ud, ch.s4 * ch.u]))
+    y = np.column_stack([y_all[r] for r in rows])
+    phi = np.stack([phi_all[r] for r in rows], axis=1)
+    return Regression(t[keep], y[keep], phi[keep], joints, derive, np.arange(len(t))[keep])
+
+
+def regressors(data: pd.DataFrame, gripper: GripperParams | None = None, *, joints: str = "both",
+               differentiator: Differentiator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(y, phi)`` of :func:`build_regression`: shapes (n, m) and (n, m, 2), SI units."""
+    reg = build_regression(data, gripper, joints=joints, differentiator=differentiator)
+    return reg.y, reg.phi
+
+
+def long_run_variance(x: np.ndarray, max_lag: int | None = None) -> np.ndarray:
+    """Long-run (zero-frequency) variance of each column of ``x``, for serially correlated noise.
+
+    ``sum_{|j| <= L} (1 - |j|/(L+1)) gamma_j`` (Bartlett/Newey-West weights), with ``gamma_j``
+    the lag-j autocovariance. Smoothed regressions have residuals correlated over about a filter
+    window, so their plain variance understates how little each sample tells; a Kalman filter
+    given ``r = long_run_variance(residuals)`` treats the samples as independent with the
+    right total information, and its reported sigma becomes meaningful.
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Shape (n,) or (n, m): residuals, in their unit.
+    max_lag : int, optional
+        Bandwidth L in samples; ``4 (n/100)^(2/9)`` rounded up (Newey-West) by default. Give at
+        least the filter window in samples.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape (m,) (or a 0-d array for 1-D input), in the unit of ``x`` squared; never below the
+        plain variance times 1e-3, never negative.
+    """
+    a = np.asarray(x, dtype=float)
+    one_d = a.ndim == 1
+    a = a.reshape(len(a), -1)
+    if len(a) < 2 or not np.isfinite(a).all():
+        raise RegressorError("long_run_variance needs at least 2 finite samples")
+    n = len(a)
+    lag = int(math.ceil(4 * (n / 100.0) ** (2.0 / 9.0))) if max_lag is None else int(max_lag)
+    lag = max(0, min(lag, n - 1))
+    a = a - a.mean(axis=0)
+    g0 = np.mean(a * a, axis=0)
+    out = g0.copy()
+    for j in range(1, lag + 1):
+        out += 2.0 * (1.0 - j / (lag + 1.0)) * np.mean(a[j:] * a[:-j], axis=0) * (n - j) / n
+    out = np.maximum(out, 1e-3 * g0)
+    return out[0] if one_d else out

@@ -1,0 +1,48 @@
+import numpy as np
+import pytest
+
+from microgrip.kinematics import chain, contact_points, deformation_rate
+from microgrip.params import GripperParams
+
+rng = np.random.default_rng(7)
+TH2 = rng.uniform(-5e-3, 5e-3, 200)
+TH4 = rng.uniform(-5e-3, 5e-3, 200)
+
+
+def test_closure_distance_between_contact_points_is_u_tilde():
+    b, c = contact_points(TH2, TH4)
+    ch = chain(TH2, TH4)
+    np.testing.assert_allclose(np.linalg.norm(c - b, axis=-1), ch.u_tilde, rtol=1e-12)
+    np.testing.assert_allclose(np.arctan2(c[:, 1] - b[:, 1], c[:, 0] - b[:, 0]), ch.th3, atol=1e-12)
+
+
+def test_neutral_configuration():
+    g = GripperParams()
+    ch = chain(0.0, 0.0, g)
+    assert abs(ch.u) < 1e-18 and abs(ch.th3) < 1e-15
+    assert ch.s2 == pytest.approx(g.l * np.sin(g.th2_hat), rel=1e-14) and ch.s2 == pytest.approx(ch.s4)
+
+
+def test_s2_s4_are_the_partial_derivatives_of_u_tilde():
+    h = 1e-9
+    d2 = (chain(TH2 + h, TH4).u_tilde - chain(TH2 - h, TH4).u_tilde) / (2 * h)
+    d4 = (chain(TH2, TH4 + h).u_tilde - chain(TH2, TH4 - h).u_tilde) / (2 * h)
+    ch = chain(TH2, TH4)
+    np.testing.assert_allclose(d2, ch.s2, rtol=1e-6)
+    np.testing.assert_allclose(d4, -ch.s4, rtol=1e-6)
+
+
+def test_u_dot_equals_numerical_derivative_of_u():
+    t = np.linspace(0.0, 0.02, 20001)
+    th2 = -1e-3 * np.sin(2 * np.pi * 50 * t)
+    th4 = 4e-4 * np.cos(2 * np.pi * 80 * t)
+    u = chain(th2, th4).u
+    ud = deformation_rate(th2, th4, np.gradient(th2, t, edge_order=2), np.gradient(th4, t, edge_order=2))
+    num = np.gradient(u, t, edge_order=2)
+    np.testing.assert_allclose(num[5:-5], ud[5:-5], atol=1e-6 * np.max(np.abs(ud)))
+
+
+def test_closing_jaw2_compresses_and_symmetric_closing_keeps_bc_horizontal():
+    assert chain(-1e-3, 0.0).u < 0
+    ch = chain(-2e-3, 2e-3)
+    assert abs(ch.th3) < 1e-14 and ch.u < 0

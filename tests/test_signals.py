@@ -1,0 +1,65 @@
+import numpy as np
+import pytest
+
+from microgrip.signals import PRBS, Chirp, Multisine, Ramp, Replay, Sine, SignalError, Step, read_torque_csv
+
+
+def test_sine_step_ramp_values():
+    t = np.array([0.0, 0.0125, 0.025])
+    np.testing.assert_allclose(Sine(2.0, 20.0)(t), [0.0, 2.0, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(Step(3.0, t0=0.01)(t), [0.0, 3.0, 3.0])
+    np.testing.assert_allclose(Ramp(1.0, rise=0.025)(t), [0.0, 0.5, 1.0])
+
+
+def test_multisine_is_a_sum_of_its_components_and_seeded():
+    m = Multisine(1.0, 1.0, 100.0, 5, offset=0.5, seed=4)
+    f, phi = m.components()
+    t = np.linspace(0, 1, 1001)
+    ref = 0.5 + sum(np.sin(2 * np.pi * fi * t + p) for fi, p in zip(f, phi))
+    np.testing.assert_allclose(m(t), ref, atol=1e-12)
+    np.testing.assert_array_equal(m(t), Multisine(1.0, 1.0, 100.0, 5, offset=0.5, seed=4)(t))
+
+
+def test_chirp_instantaneous_frequency_sweeps():
+    c = Chirp(1.0, f0=10.0, f1=50.0, duration=1.0)
+    t = np.linspace(0, 1, 200001)
+    x = c(t)
+    crossings = t[1:][np.diff(np.signbit(x)) != 0]
+    # mean frequency 20 Hz over the first half, 40 Hz over the second: 10 and 20 periods
+    assert np.sum(crossings < 0.5) / 2 == pytest.approx(10.0, abs=0.5)
+    assert np.sum(crossings > 0.5) / 2 == pytest.approx(20.0, abs=0.5)
+
+
+def test_prbs_is_a_max_length_sequence_of_two_levels():
+    p = PRBS(2.0, bit_period=0.01, order=5, offset=1.0, seed=3, duration=0.31)
+    t = (np.arange(31) + 0.5) * 0.01
+    v = p(t)
+    assert set(np.unique(v)) == {-1.0, 3.0}
+    assert np.sum(v == 3.0) == 16  # an m-sequence of order 5 has 16 ones and 15 zeros
+    assert len(p.breakpoints()) > 5
+
+
+def test_replay_interpolates_linearly_and_rejects_bad_axes():
+    r = Replay((0.0, 1.0, 3.0), (0.0, 2.0, 0.0))
+    np.testing.assert_allclose(r([0.5, 2.0, 5.0]), [1.0, 1.0, 0.0])
+    with pytest.raises(SignalError, match="increase"):
+        Replay((0.0, 1.0, 1.0), (0, 1, 2))
+
+
+def test_read_torque_csv_errors(tmp_path):
+    f = tmp_path / "tq.csv"
+    f.write_text("t,tau2,tau4\n0,0,0\n0.001,1e-10,0\n")
+    tau2, tau4 = read_torque_csv(f)
+    assert tau2(0.0005) == pytest.approx(5e-11)
+    f.write_text("t,tau2\n0,0\n")
+    with pytest.raises(SignalError, match="missing column"):
+        read_torque_csv(f)
+    f.write_text("t,tau2,tau4\n0,0,0\n0.001,nan,0\n")
+    with pytest.raises(SignalError, match="NaN"):
+        read_torque_csv(f)
+    f.write_text("t,tau2,tau4\n0,0,0\n0,1,0\n")
+    with pytest.raises(SignalError, match="increase"):
+        read_torque_csv(f)
+    f.write_bytes(b"\x00\x01\x02binary")
+    with pytest.raises(SignalError):
+        read_torque_csv(f)

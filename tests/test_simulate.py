@@ -1,0 +1,64 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from microgrip.controller import OpenLoop, SafeGrip
+from microgrip.measure import ChannelNoise, Noise
+from microgrip.params import ParameterError, TissueSchedule, paper_case
+from microgrip.signals import Multisine, Sine
+from microgrip.simulate import COLUMNS, simulate
+
+
+@pytest.mark.parametrize("case", [1, 2, 3])
+def test_engines_agree_on_paper_cases(case):
+    sg = SafeGrip(excitation=Sine(1e-11, 20.0))
+    fast = simulate(paper_case(case), sg, duration=0.04, engine="fast")
+    ctrl = simulate(paper_case(case), sg, duration=0.04, engine="control")
+    for col in ("theta2", "theta4"):
+        err = np.max(np.abs(fast[col] - ctrl[col])) / np.max(np.abs(ctrl[col]))
+        assert err <= 1e-6, (col, err)
+
+
+def test_engines_agree_in_open_loop_across_a_tissue_switch():
+    sched = TissueSchedule.switch(paper_case(1), paper_case(3), at=0.02)
+    ol = OpenLoop(tau2=Multisine(5e-11, 20.0, 400.0, 4, offset=-1e-10))
+    fast = simulate(sched, ol, duration=0.04)
+    ctrl = simulate(sched, ol, duration=0.04, engine="control")
+    err = np.max(np.abs(fast.theta2 - ctrl.theta2)) / np.max(np.abs(ctrl.theta2))
+    assert err <= 1e-6
+    assert fast.c_true.iloc[0] == 8.4e-6 and fast.c_true.iloc[-1] == 8.4e-11
+
+
+def test_schema_units_and_consistency():
+    df = simulate(paper_case(1), duration=0.01, rate=5000)
+    assert tuple(df.columns) == COLUMNS
+    assert len(df) == 51 and df.t.iloc[-1] == pytest.approx(0.01)
+    # derivative columns are consistent with the angles
+    np.testing.assert_allclose(np.gradient(df.theta2, df.t)[5:-5], df.theta2_dot[5:-5],
+                               atol=0.02 * df.theta2_dot.abs().max())
+
+
+def test_noise_snr_is_relative_to_channel_rms_and_seeded():
+    clean = simulate(paper_case(1), OpenLoop(Multisine(5e-11, offset=-1e-10)), duration=0.2)
+    noisy = simulate(paper_case(1), OpenLoop(Multisine(5e-11, offset=-1e-10)), duration=0.2,
+                     noise=Noise.angles(40, seed=3))
+    again = simulate(paper_case(1), OpenLoop(Multisine(5e-11, offset=-1e-10)), duration=0.2,
+                     noise=Noise.angles(40, seed=3))
+    pd.testing.assert_frame_equal(noisy, again)
+    np.testing.assert_array_equal(noisy.theta2_true, clean.theta2)
+    e = noisy.theta2 - noisy.theta2_true
+    rms = np.sqrt(np.mean(clean.theta2**2))
+    assert np.std(e) == pytest.approx(rms * 1e-2, rel=0.05)
+    sig = simulate(paper_case(1), duration=0.05, noise=Noise(tau2=ChannelNoise(sigma=1e-12), seed=1))
+    assert np.std(sig.tau2 - sig.tau2_true) == pytest.approx(1e-12, rel=0.1)
+    assert "theta2_true" not in sig.columns
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"duration": -1.0}, "duration"), ({"rate": float("nan")}, "rate"), ({"engine": "rk4"}, "engine"),
+    ({"controller": "pid"}, "controller"), ({"initial_state": (1, 2)}, "initial_state"),
+])
+def test_bad_arguments_get_clear_errors(kwargs, match):
+    kwargs = {"duration": 0.01, **kwargs}
+    with pytest.raises(ParameterError, match=match):
+        simulate(paper_case(1), **kwargs)
