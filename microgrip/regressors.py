@@ -43,7 +43,7 @@ __all__ = [
     "validate_measurements",
     "regressors",
     "build_regression",
-    "long_run_variance",
+    "effective_noise_variance",
 ]
 
 #: Accepted values of ``joints``: joint 1 (actuated jaw, eq 1), joint 2 (passive jaw, eq 2), both.
@@ -319,41 +319,62 @@ def regressors(data: pd.DataFrame, gripper: GripperParams | None = None, *, join
     return reg.y, reg.phi
 
 
-def long_run_variance(x: np.ndarray, max_lag: int | None = None) -> np.ndarray:
-    """Long-run (zero-frequency) variance of each column of ``x``, for serially correlated noise.
+def effective_noise_variance(y: np.ndarray, phi: np.ndarray, w: np.ndarray | None = None, *,
+                             max_lag: int | None = None) -> np.ndarray:
+    """Per-row noise variance ``r`` that makes ``r (Phi^T Phi)^-1`` an honest covariance of (c, k).
 
-    ``sum_{|j| <= L} (1 - |j|/(L+1)) gamma_j`` (Bartlett/Newey-West weights), with ``gamma_j``
-    the lag-j autocovariance. Smoothed regressions have residuals correlated over about a filter
-    window, so their plain variance understates how little each sample tells; a Kalman filter
-    given ``r = long_run_variance(residuals)`` treats the samples as independent with the
-    right total information, and its reported sigma becomes meaningful.
+    Smoothed, differentiated regressions have residuals that are correlated over about a filter
+    window and whose spectrum is far from flat (the acceleration noise peaks near the filter
+    corner), so the plain residual variance makes a least-squares or Kalman sigma too small.
+    For each row this computes the heteroscedasticity-and-autocorrelation-consistent (Newey-West,
+    Bartlett weights) sandwich covariance ``A^-1 S A^-1`` of the least-squares fit, ``A = Phi^T
+    Phi``, and returns the smallest ``r`` with ``r diag(A^-1) >= diag(A^-1 S A^-1)``: conservative
+    for one parameter, exact for the other. Give it to :class:`estimators.kalman.KalmanRLS` as
+    ``r`` (a pilot calibration on a record of the same set-up).
 
     Parameters
     ----------
-    x : numpy.ndarray
-        Shape (n,) or (n, m): residuals, in their unit.
+    y : numpy.ndarray
+        Shape (n, m), N m.
+    phi : numpy.ndarray
+        Shape (n, m, 2).
+    w : numpy.ndarray, optional
+        (c, k) at which to take the residuals; each row's own least-squares fit by default.
     max_lag : int, optional
-        Bandwidth L in samples; ``4 (n/100)^(2/9)`` rounded up (Newey-West) by default. Give at
-        least the filter window in samples.
+        Bartlett bandwidth, samples; default ``4 (n/100)^(2/9)`` (Newey-West). Use a few
+        differentiator windows.
 
     Returns
     -------
     numpy.ndarray
-        Shape (m,) (or a 0-d array for 1-D input), in the unit of ``x`` squared; never below the
-        plain variance times 1e-3, never negative.
+        Shape (m,), (N m)^2.
     """
-    a = np.asarray(x, dtype=float)
-    one_d = a.ndim == 1
-    a = a.reshape(len(a), -1)
-    if len(a) < 2 or not np.isfinite(a).all():
-        raise RegressorError("long_run_variance needs at least 2 finite samples")
-    n = len(a)
+    y = np.asarray(y, dtype=float)
+    phi = np.asarray(phi, dtype=float)
+    if y.ndim != 2 or phi.shape != (*y.shape, 2) or len(y) < 3:
+        raise RegressorError(f"effective_noise_variance needs y (n, m) and phi (n, m, 2), n >= 3; got "
+                             f"{y.shape} and {phi.shape}")
+    if not (np.isfinite(y).all() and np.isfinite(phi).all()):
+        raise RegressorError("effective_noise_variance: y/phi hold NaN or infinite values")
+    n, m = y.shape
     lag = int(math.ceil(4 * (n / 100.0) ** (2.0 / 9.0))) if max_lag is None else int(max_lag)
     lag = max(0, min(lag, n - 1))
-    a = a - a.mean(axis=0)
-    g0 = np.mean(a * a, axis=0)
-    out = g0.copy()
-    for j in range(1, lag + 1):
-        out += 2.0 * (1.0 - j / (lag + 1.0)) * np.mean(a[j:] * a[:-j], axis=0) * (n - j) / n
-    out = np.maximum(out, 1e-3 * g0)
-    return out[0] if one_d else out
+    out = np.empty(m)
+    for j in range(m):
+        x = phi[:, j, :]
+        # column scaling: the two columns differ by orders of magnitude
+        sc = np.sqrt(np.mean(x * x, axis=0))
+        sc[sc == 0] = 1.0
+        xs = x / sc
+        wj = np.linalg.lstsq(xs, y[:, j], rcond=None)[0] if w is None else np.asarray(w, float) * sc
+        e = y[:, j] - xs @ wj
+        g = xs * e[:, None]
+        S = g.T @ g
+        for lg in range(1, lag + 1):
+            c = g[lg:].T @ g[:-lg]
+            S += (1.0 - lg / (lag + 1.0)) * (c + c.T)
+        Ainv = np.linalg.pinv(xs.T @ xs)
+        cov = Ainv @ S @ Ainv
+        ratio = np.diag(cov) / np.diag(Ainv)
+        out[j] = max(float(np.max(ratio)), float(np.mean(e * e)) * 1e-3, np.finfo(float).tiny)
+    return out
