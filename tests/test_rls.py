@@ -1,0 +1,192 @@
+"""Forgetting-factor RLS: the paper's recursion, its batch path, and its numerical safety."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from estimators import Context, EstimatorError, Sample, create
+from estimators.rls import ForgettingFactorRLS
+from microgrip.controller import OpenLoop
+from microgrip.params import GripperParams, paper_case
+from microgrip.regressors import build_regression
+from microgrip.signals import Multisine
+from microgrip.simulate import simulate
+
+CTX = Context(GripperParams(), 1e-4)
+
+
+def textbook(Y, Phi, lam, p0, w0):
+    """Eqs (10)-(13) literally, for one regression row per sample (well-conditioned data only)."""
+    w = np.array(w0, float)
+    P = p0 * np.eye(2)
+    out = []
+    for y, phi in zip(Y[:, 0], Phi[:, 0], strict=True):
+        den = lam + phi @ P @ phi
+        e = y - phi @ w
+        w = w + P @ phi / den * e
+        P = (P - np.outer(P @ phi, phi @ P) / den) / lam
+        out.append((w.copy(), P.copy()))
+    return out
+
+
+def _random_regression(n, m, seed, scale=1.0):
+    rng = np.random.default_rng(seed)
+    Phi = scale * rng.standard_normal((n, m, 2))
+    Y = Phi @ np.array([0.7, -1.3]) + 0.01 * scale * rng.standard_normal((n, m))
+    return Y, Phi
+
+
+def _fresh(**kw):
+    e = ForgettingFactorRLS(**kw)
+    e.reset(CTX)
+    return e
+
+
+@pytest.mark.parametrize("lam", [0.95, 0.99, 1.0])
+def test_matches_the_textbook_recursion_when_well_conditioned(lam):
+    Y, Phi = _random_regression(300, 1, seed=3)
+    est = _fresh(lam=lam, p0=10.0, w0=(0.1, 0.2), windup_guard=False, joints="1")
+    res = est.run_batch(Y, Phi)
+    ref = textbook(Y, Phi, lam, 10.0, (0.1, 0.2))
+    for i in (0, 1, 10, 299):
+        np.testing.assert_allclose(res.estimate[i], ref[i][0], rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(res.covariance[i], ref[i][1], rtol=1e-9, atol=1e-12)
+
+
+def test_lam_one_is_regularised_least_squares():
+    Y, Phi = _random_regression(500, 2, seed=4, scale=1e-9)
+    p0, w0 = 1e16, np.array([1e-3, 2e-3])
+    est = _fresh(lam=1.0, p0=p0, w0=tuple(w0), windup_guard=False)
+    est.run_batch(Y, Phi)
+    A = Phi.reshape(-1, 2)
+    info = np.eye(2) / p0 + A.T @ A
+    w_ls = np.linalg.solve(info, w0 / p0 + A.T @ Y.reshape(-1))
+    np.testing.assert_allclose(est.estimate, w_ls, rtol=1e-9)
+    np.testing.assert_allclose(est.covariance, np.linalg.inv(info), rtol=1e-7)
+
+
+@pytest.mark.parametrize("guard", [True, False])
+@pytest.mark.parametrize("joints", ["both", "1"])
+def test_batch_equals_looping_update(guard, joints):
+    m = 2 if joints == "both" else 1
+    Y, Phi = _random_regression(400, m, seed=5, scale=1e-10)
+    Phi[150:250] *= 1e-6  # a stretch of weak excitation
+    a = _fresh(lam=0.98, windup_guard=guard, joints=joints)
+    b = _fresh(lam=0.98, windup_guard=guard, joints=joints)
+    res = a.run_batch(Y, Phi)
+    for i in range(len(Y)):
+        b.update(Sample(i * 1e-4, np.zeros(2), np.zeros(2), Y[i], Phi[i]))
+        np.testing.assert_allclose(b.estimate, res.estimate[i], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(b.covariance, res.covariance[i], rtol=1e-12, atol=0)
+        np.testing.assert_allclose(b.residual, res.residual[i], rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(a.estimate, b.estimate)
+
+
+def _assert_spd(P):
+    assert np.isfinite(P).all()
+    assert P[0, 0] > 0 and P[1, 1] > 0
+    assert P[0, 1] == P[1, 0]
+    assert abs(P[0, 1]) <= np.sqrt(P[0, 0]) * np.sqrt(P[1, 1]) * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("p0", [1e4, 1e12, 1e20])
+@pytest.mark.parametrize("lam", [0.95, 0.99, 1.0])
+@pytest.mark.parametrize("guard", [True, False])
+@pytest.mark.parametrize("scale", [1e-12, 1e-20, 1e-30])
+def test_hostile_inputs_keep_p_positive_definite(p0, lam, guard, scale):
+    rng = np.random.default_rng(6)
+    n = 3000
+    Phi = scale * rng.standard_normal((n, 2, 2))
+    Phi[:, 1] = -3.0 * Phi[:, 0]  # the two joints' rows are parallel, as in the gripper
+    Phi[1000:2500] = 0.0  # lost excitation
+    Phi[2500:2600, :, 0] = 0.0  # excitation in one direction only
+    Y = Phi @ np.array([8.4e-6, 2.5e-3]) + 1e-3 * scale * rng.standard_normal((n, 2))
+    est = _fresh(lam=lam, p0=p0, windup_guard=guard)
+    res = est.run_batch(Y, Phi)
+    assert np.isfinite(res.estimate).all() and np.isfinite(res.residual).all()
+    for P in res.covariance[::50]:
+        _assert_spd(P)
+    assert (est._ud[:2] > 0).all()  # the U-D diagonal: positive by construction
+
+
+def test_no_overflow_under_long_rest_without_guard():
+    Y, Phi = _random_regression(200_000, 1, seed=7, scale=1e-10)
+    Phi[100:] = 0.0
+    est = _fresh(lam=0.95, windup_guard=False, joints="1")
+    res = est.run_batch(Y, Phi)  # 0.95^-200000: far beyond float range
+    _assert_spd(res.covariance[-1])
+
+
+def test_windup_guard_bounds_p_when_excitation_is_lost():
+    rng = np.random.default_rng(8)
+    n_rich, n_rest = 2000, 20000
+    Phi = np.empty((n_rich + n_rest, 1, 2))
+    Phi[:n_rich, 0] = 1e-9 * rng.standard_normal((n_rich, 2))
+    Phi[n_rich:, 0] = (0.0, 1e-9)  # jaws at rest: u_dot = 0, only the k column is excited
+    Y = Phi @ np.array([1e-5, 1e-3])
+    guarded = _fresh(lam=0.99, windup_guard=True, joints="1").run_batch(Y, Phi)
+    plain = _fresh(lam=0.99, windup_guard=False, joints="1").run_batch(Y, Phi)
+    p_c_rich = guarded.covariance[n_rich - 1, 0, 0]
+    assert guarded.covariance[-1, 0, 0] <= 1.01 * p_c_rich  # c is not forgotten without excitation
+    assert plain.covariance[-1, 0, 0] > 1e10 * p_c_rich  # exponential forgetting winds up
+    np.testing.assert_allclose(guarded.estimate[-1], [1e-5, 1e-3], rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def paper1():
+    ctrl = OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10))
+    return simulate(paper_case(1), ctrl, duration=2.0)
+
+
+def test_paper_case_1_reproduction(paper1):
+    tis = paper_case(1)
+    reg = build_regression(paper1, joints="both")
+    est = ForgettingFactorRLS.paper()
+    est.reset(CTX)
+    res = est.run_batch(reg.y, reg.phi)
+    late = reg.t >= 1.0
+    assert np.max(np.abs(res.estimate[late, 0] - tis.c)) <= 1e-14
+    assert np.max(np.abs(res.estimate[late, 1] - tis.k)) <= 1e-13
+
+
+def test_paper_preset():
+    e = ForgettingFactorRLS.paper()
+    assert e.settings == {"lam": 0.99, "p0": 1e20, "w0": (1e-9, 1e-7), "windup_guard": False,
+                          "joints": "both"}
+    assert create("rls").settings["windup_guard"] is True
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"lam": 0.0}, "lam"), ({"lam": 1.01}, "lam"), ({"lam": float("nan")}, "lam"),
+    ({"p0": 0.0}, "p0"), ({"p0": -1.0}, "p0"), ({"p0": 1e300}, "p0"),
+    ({"w0": (1.0,)}, "w0"), ({"w0": "ab"}, "w0"), ({"windup_guard": 1}, "windup_guard"),
+    ({"joints": "12"}, "joints"),
+])
+def test_bad_settings_are_named(kw, match):
+    with pytest.raises(EstimatorError, match=match):
+        ForgettingFactorRLS(**kw)
+
+
+def test_state_is_read_only_and_picklable():
+    Y, Phi = _random_regression(50, 2, seed=9, scale=1e-9)
+    e = _fresh()
+    with pytest.raises(EstimatorError, match="reset"):
+        ForgettingFactorRLS().estimate  # noqa: B018
+    e.run_batch(Y[:25], Phi[:25])
+    e.estimate[:] = 0.0
+    e.covariance[:] = 0.0
+    assert np.all(e.estimate != 0) and np.all(e.covariance != 0)
+    f = pickle.loads(pickle.dumps(e))
+    np.testing.assert_array_equal(e.run_batch(Y[25:], Phi[25:]).estimate,
+                                  f.run_batch(Y[25:], Phi[25:]).estimate)
+
+
+def test_bad_samples_are_rejected():
+    e = _fresh(joints="both")
+    with pytest.raises(EstimatorError, match="shape"):
+        e.update(Sample(0.0, np.zeros(2), np.zeros(2), np.zeros(1), np.zeros((1, 2))))
+    with pytest.raises(EstimatorError, match="NaN"):
+        e.update(Sample(0.0, np.zeros(2), np.zeros(2), np.array([np.nan, 0.0]), np.zeros((2, 2))))
+    with pytest.raises(EstimatorError, match="y and phi"):
+        e.update(Sample(0.0, np.zeros(2), np.zeros(2)))
