@@ -82,7 +82,7 @@ def apply_noise(data: pd.DataFrame, noise: Noise | None) -> pd.DataFrame:
     if noise is None:
         return out
     children = np.random.SeedSequence(noise.seed).spawn(len(MEASURED_CHANNELS))
-    for name, child in zip(MEASURED_CHANNELS, children):
+    for name, child in zip(MEASURED_CHANNELS, children, strict=False):
         spec = getattr(noise, name)
         if spec is None:
             continue

@@ -159,7 +159,7 @@ class TissueSchedule:
         if self.times[0] != 0.0:
             raise ParameterError(f"TissueSchedule.times[0] must be 0.0 s, got {self.times[0]!r}")
         if any(not math.isfinite(t) for t in self.times) or any(
-            b <= a for a, b in zip(self.times, self.times[1:])
+            b <= a for a, b in zip(self.times, self.times[1:], strict=False)
         ):
             raise ParameterError(f"TissueSchedule.times must be finite and increasing, got {self.times}")
         for t in self.tissues:

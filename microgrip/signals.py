@@ -14,9 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba.extending import register_jitable
 import pandas as pd
 import scipy.signal
+from numba.extending import register_jitable
 
 __all__ = [
     "Signal",

@@ -165,7 +165,7 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
     states[0] = x
     bar = tqdm(total=float(t[-1]), unit="sim s", disable=not progress, leave=False,
                bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in zip(cuts[:-1], cuts[1:], strict=False):
         inside = np.nonzero((t > a) & (t <= b))[0]
         seg_times = np.concatenate([[a], t[inside]])
         if seg_times[-1] < b:

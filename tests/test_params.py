@@ -2,7 +2,15 @@ import math
 
 import pytest
 
-from microgrip.params import PAPER_CASES, GripperParams, ParameterError, Tissue, TissueSchedule, load_toml, paper_case
+from microgrip.params import (
+    PAPER_CASES,
+    GripperParams,
+    ParameterError,
+    Tissue,
+    TissueSchedule,
+    load_toml,
+    paper_case,
+)
 
 
 def test_th2_hat_derived_keeps_symmetry_exact():

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from microgrip.signals import PRBS, Chirp, Multisine, Ramp, Replay, Sine, SignalError, Step, read_torque_csv
+from microgrip.signals import PRBS, Chirp, Multisine, Ramp, Replay, SignalError, Sine, Step, read_torque_csv
 
 
 def test_sine_step_ramp_values():
@@ -15,7 +15,7 @@ def test_multisine_is_a_sum_of_its_components_and_seeded():
     m = Multisine(1.0, 1.0, 100.0, 5, offset=0.5, seed=4)
     f, phi = m.components()
     t = np.linspace(0, 1, 1001)
-    ref = 0.5 + sum(np.sin(2 * np.pi * fi * t + p) for fi, p in zip(f, phi))
+    ref = 0.5 + sum(np.sin(2 * np.pi * fi * t + p) for fi, p in zip(f, phi, strict=False))
     np.testing.assert_allclose(m(t), ref, atol=1e-12)
     np.testing.assert_array_equal(m(t), Multisine(1.0, 1.0, 100.0, 5, offset=0.5, seed=4)(t))
 
