@@ -129,8 +129,8 @@ class OpenLoop:
 def safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp):
     """Safe-grip law. Returns (tau2 applied, dz/dt, d2(th4f)/dt2, guard torque, unsaturated torque).
 
-    ``z`` is the integrator state in N m, ``th4f`` the low-passed th4 (rad); ``cp``/``gp`` are the packed controller/gripper
-    constants. Pure, vectorised and numba-compilable: the fast engine, python-control and the
+    ``z`` is the integrator state in N m, ``th4f`` the low-passed th4 (rad); ``cp``/``gp`` are the
+    packed controller/gripper constants. Pure, vectorised and numba-compilable: the fast engine, python-control and the
     post-processing of a trajectory all run this same code.
     """
     _, _, u, _, _ = chain_core(th2, th4, gp[0], gp[1], gp[2], gp[3], gp[4])
@@ -153,8 +153,9 @@ def controller_system(ctrl: SafeGrip, gripper: GripperParams | None = None,
                       name: str = "safe_grip") -> ct.NonlinearIOSystem:
     """The safe-grip law as a python-control system.
 
-    States ``z`` (integrator, N m), ``theta4_f`` (rad), ``theta4_f_dot`` (rad/s); inputs ``theta2, theta4`` (measured, rad), ``th4_ref`` (rad),
-    ``excitation`` (N m); outputs ``tau2`` (applied, N m) and ``tau4`` (= 0).
+    States ``z`` (integrator, N m), ``theta4_f`` (rad), ``theta4_f_dot`` (rad/s); inputs
+    ``theta2, theta4`` (measured, rad), ``th4_ref`` (rad), ``excitation`` (N m); outputs ``tau2``
+    (applied, N m) and ``tau4`` (= 0).
     """
     cp = ctrl.as_array()
     gp = (gripper or GripperParams()).as_array()
@@ -167,8 +168,8 @@ def controller_system(ctrl: SafeGrip, gripper: GripperParams | None = None,
         tau, _, _, _, _ = safe_grip_core(x[0], x[1], x[2], u[0], u[1], u[2], u[3], cp, gp)
         return np.array([tau, 0.0])
 
-    return ct.nlsys(updfcn, outfcn, states=list(CONTROLLER_STATES), inputs=["theta2", "theta4", "th4_ref", "excitation"],
-                    outputs=["tau2", "tau4"], name=name)
+    return ct.nlsys(updfcn, outfcn, states=list(CONTROLLER_STATES),
+                    inputs=["theta2", "theta4", "th4_ref", "excitation"], outputs=["tau2", "tau4"], name=name)
 
 
 def _source(sig: Signal, name: str) -> ct.NonlinearIOSystem:
