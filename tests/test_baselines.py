@@ -1,0 +1,69 @@
+"""Static-stiffness baseline (safe-grip scheme): k from samples at rest, no c."""
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from estimators import Context, EstimatorError
+from estimators.baselines import StaticStiffness
+from estimators.runner import run
+from microgrip.controller import OpenLoop
+from microgrip.params import GripperParams, Tissue
+from microgrip.signals import Constant, Multisine
+from microgrip.simulate import simulate
+
+TISSUE = Tissue(3e-5, 8e-4)
+
+
+@pytest.fixture(scope="module")
+def moving_then_rest():
+    a = simulate(TISSUE, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10)), duration=0.3)
+    x0 = a[["theta2", "theta4", "theta2_dot", "theta4_dot"]].iloc[-1].to_numpy()
+    b = simulate(TISSUE, OpenLoop(tau2=Constant(-1e-10)), duration=0.3, initial_state=x0)
+    b = b.iloc[1:].assign(t=b["t"].iloc[1:] + a["t"].iloc[-1])
+    return a, pd.concat([a, b], ignore_index=True)
+
+
+def test_static_k_at_rest(moving_then_rest):
+    moving, both = moving_then_rest
+    h = run(StaticStiffness(), both)
+    assert np.isnan(h["c"]).all() and np.isinf(h["c_std"]).all()
+    assert h["k"].iloc[-1] == pytest.approx(TISSUE.k, rel=1e-5)
+    assert np.isfinite(h["k_std"].iloc[-1]) and h["k_std"].iloc[-1] < 1e-3 * TISSUE.k
+
+
+def test_no_rest_no_estimate(moving_then_rest):
+    moving, _ = moving_then_rest
+    fresh = StaticStiffness()
+    fresh.reset(Context(GripperParams(), 1e-4))
+    assert np.isnan(fresh.estimate).all() and math.isinf(fresh.covariance[1, 1])
+    h = run(StaticStiffness(), moving)
+    # under the multisine only the turning points of u (u_dot ~ 0) count, and they are exact too
+    assert h["k"].iloc[-1] == pytest.approx(TISSUE.k, rel=1e-2)
+
+
+def test_matches_the_safe_grip_formula(moving_then_rest):
+    # k = (k4 th4 - tau4) / (s4 u) on the last (rest) sample, from the kinematics directly
+    from microgrip.kinematics import chain
+
+    _, both = moving_then_rest
+    g = GripperParams()
+    last = both.iloc[-1]
+    ch = chain(last["theta2"], last["theta4"], g)
+    k_formula = (g.k4 * last["theta4"] - last["tau4"]) / (ch.s4 * ch.u)
+    h = run(StaticStiffness(window_s=0.01), both)
+    assert h["k"].iloc[-1] == pytest.approx(float(k_formula), rel=1e-5)
+
+
+def test_declares_no_c():
+    assert StaticStiffness.estimates_c is False
+    assert StaticStiffness().joints == "2"
+
+
+@pytest.mark.parametrize("kw, match", [({"window_s": 0.0}, "window_s"), ({"rest_tol": 1.0}, "rest_tol"),
+                                       ({"rest_tol": "x"}, "rest_tol")])
+def test_bad_settings(kw, match):
+    with pytest.raises(EstimatorError, match=match):
+        StaticStiffness(**kw)
