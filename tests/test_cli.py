@@ -1,0 +1,99 @@
+"""The command line: outputs, and bad input that gets one line, exit code 2 and no output file."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from microgrip.cli import main
+from microgrip.reproduce import ReproduceSettings, reproduce
+
+
+@pytest.fixture(scope="module")
+def measured(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cli") / "sim.csv"
+    assert main(["simulate", "--c", "3e-5", "--k", "8e-4", "--controller", "open-loop", "--input", "multisine",
+                 "--duration", "0.5", "--quiet", "--out", str(path)]) == 0
+    return path
+
+
+def test_simulate_writes_the_schema(measured):
+    df = pd.read_csv(measured)
+    assert list(df.columns[:5]) == ["t", "theta2", "theta4", "theta2_dot", "theta4_dot"]
+    assert len(df) == 5001 and df.c_true.iloc[0] == 3e-5
+
+
+def test_estimate_rls_recovers_the_tissue_from_exact_states(measured, tmp_path, capsys):
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(measured), "--method", "rls", "--out", str(out)]) == 0
+    est = pd.read_csv(out)
+    assert list(est.columns) == ["t", "c", "k", "c_std", "k_std"]
+    assert est.c.iloc[-1] == pytest.approx(3e-5, rel=1e-6) and est.k.iloc[-1] == pytest.approx(8e-4, rel=1e-6)
+    assert "rls: c = " in capsys.readouterr().out
+
+
+def _bad_csv(tmp_path, measured, kind):
+    df = pd.read_csv(measured)[["t", "theta2", "theta4", "tau2", "tau4"]].iloc[:500]
+    path = tmp_path / f"{kind}.csv"
+    if kind == "missing":
+        df.drop(columns="tau2").to_csv(path, index=False)
+    elif kind == "nan":
+        df.loc[100, "theta2"] = np.nan
+        df.to_csv(path, index=False)
+    elif kind == "backwards":
+        df.loc[200, "t"] = df.loc[10, "t"]
+        df.to_csv(path, index=False)
+    elif kind == "uneven":
+        df = df.drop(index=[50, 51, 52])
+        df.to_csv(path, index=False)
+    elif kind == "binary":
+        path.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00\x00")
+    return path
+
+
+@pytest.mark.parametrize("kind,needle", [("missing", "tau2"), ("nan", "theta2"), ("backwards", "t"),
+                                         ("uneven", "t"), ("binary", "")])
+def test_estimate_rejects_malformed_input_cleanly(measured, tmp_path, capsys, kind, needle):
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(_bad_csv(tmp_path, measured, kind)), "--method", "rls", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["estimate", "nofile.csv", "--method", "rls"], "no such file"),
+    (["estimate", "{measured}", "--method", "magic"], "unknown estimator"),
+    (["estimate", "{measured}", "--method", "rls", "--lam", "1.5"], "lam"),
+    (["estimate", "{measured}", "--method", "rls", "--set", "bogus=1"], "bogus"),
+    (["simulate", "--duration", "-1"], "duration"),
+    (["simulate", "--c", "1e-5"], "--k"),
+    (["simulate", "--engine", "rk45"], "engine"),
+    (["simulate", "--torque", "missing.csv"], "no such file"),
+    (["frobnicate"], "invalid choice"),
+])
+def test_bad_arguments_one_line_exit_2_no_output(measured, tmp_path, capsys, argv, needle):
+    out = tmp_path / "out.csv"
+    argv = [a.replace("{measured}", str(measured)) for a in argv] + ["--out", str(out)] * (argv[0] != "frobnicate")
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not out.exists()
+
+
+def test_replay_of_a_recorded_torque(tmp_path):
+    t = np.linspace(0, 0.05, 501)
+    pd.DataFrame({"t": t, "tau2": -1e-10 * np.ones_like(t), "tau4": np.zeros_like(t)}).to_csv(tmp_path / "tq.csv")
+    assert main(["simulate", "--torque", str(tmp_path / "tq.csv"), "--duration", "0.05", "--quiet",
+                 "--out", str(tmp_path / "r.csv")]) == 0
+    df = pd.read_csv(tmp_path / "r.csv")
+    np.testing.assert_allclose(df.tau2, -1e-10)
+
+
+def test_reproduction_meets_the_paper_with_rls(tmp_path):
+    table = reproduce(tmp_path, methods=("rls",), settings=ReproduceSettings(), figures=True)
+    assert table.meets_paper.all(), table
+    assert (table.max_abs_err_c_5_10 <= 1e-14).all() and (table.max_abs_err_k_5_10 <= 1e-13).all()
+    saved = pd.read_csv(tmp_path / "reproduce.csv")
+    assert list(saved.columns) == ["case", "method", "c_true", "k_true", "c_final", "k_final", "max_abs_err_c_5_10",
+                                   "max_abs_err_k_5_10", "paper_err_c", "paper_err_k", "meets_paper"]
+    assert (tmp_path / "case2_rls.png").stat().st_size > 10_000
