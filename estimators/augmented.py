@@ -1,0 +1,834 @@
+"""Augmented-state Kalman filters: the jaws' state and the sample's (log c, log k) estimated together.
+
+Both filters run on the state ``(theta2, theta4, theta2_dot, theta4_dot, log c, log k)`` with only
+the two angles measured and the torques as known inputs (paper eqs 1-2, see
+``/work/shared/reference/model.md``). They differ only in how they propagate the uncertainty:
+:class:`AugmentedEKF` (``"ekf"``) linearises the discrete step with its exact Jacobian,
+:class:`AugmentedUKF` (``"ukf"``) propagates Merwe-scaled sigma points.
+
+Internal scaling (why): angles are ~1e-6..1e-3 rad, rates ~1 rad/s, c spans 1e-11..1e-2 N s/m.
+The filters therefore work on
+
+* ``theta_i / sigma_i`` and ``theta_i_dot / (sigma_i omega_i)``, where ``sigma_i`` is the angle
+  measurement noise std (``sigma_theta``) and ``omega_i = sqrt(k_i / I_i)`` the jaw's natural
+  frequency: the measurement noise is then the identity and the jaw covariances are O(1);
+* ``log c`` and ``log k``: positive by construction, and one prior std covers decades.
+
+The prediction integrates the nonlinear dynamics from one sample to the next with the 3-stage
+Radau IIA collocation method (order 5, L-stable, stiffly accurate), with the torques interpolated
+linearly between the two samples. L-stability matters: on paper case 2 (c = 8.4e-3 N s/m) the
+sample damper gives eigenvalues down to ~ -3e6 1/s, i.e. ``h lambda ~ -300`` at 10 kHz, where any
+explicit method blows up and the A-stable trapezoid/implicit midpoint rules ring at ~ -1 per step.
+The stages are solved by simplified Newton; the EKF's transition Jacobian is the exact derivative
+of the converged discrete step (implicit function theorem on the collocation equations), with the
+continuous-time Jacobians obtained by complex-step differentiation of the model's own compiled
+kernel :func:`microgrip.dynamics.accelerations_core` (no re-derived dynamics).
+"""
+
+from __future__ import annotations
+
+import math
+import types
+
+import numba
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from microgrip import dynamics as _dynamics
+from microgrip import kinematics as _kinematics
+from microgrip.params import GripperParams
+
+from .base import Context, Estimator, EstimatorError, Sample, register
+
+__all__ = ["AugmentedEKF", "AugmentedUKF", "radau_step", "STATE_NAMES"]
+
+#: The filters' state, in this order (jaw states scaled internally, see the module docstring).
+STATE_NAMES = ("theta2", "theta4", "theta2_dot", "theta4_dot", "log_c", "log_k")
+N_X, N_JAW = 6, 4
+
+_jit = numba.njit(cache=True, fastmath=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# Complex-step version of the model kernel.
+#
+# np.arctan2 does not accept complex numbers, so the kinematics kernel is re-bound (same code
+# object, i.e. the same source) to a namespace whose ``arctan2`` propagates a complex step. All
+# the other ufuncs it uses (sin, cos, sqrt) are analytic and accept complex as they are.
+# ---------------------------------------------------------------------------------------------
+@numba.njit(fastmath=False)
+def _arctan2_cs(y, x):
+    """arctan2 extended to complex steps: exact value of the real parts, exact first derivative."""
+    xr, xi, yr, yi = x.real, x.imag, y.real, y.imag
+    return complex(math.atan2(yr, xr), (xr * yi - yr * xi) / (xr * xr + yr * yr))
+
+
+_np_cs = types.ModuleType("numpy_complex_step")
+for _name in ("sin", "cos", "sqrt"):
+    setattr(_np_cs, _name, getattr(np, _name))
+_np_cs.arctan2 = _arctan2_cs
+
+
+def _rebind(fn, **replace):
+    g = dict(fn.__globals__)
+    g.update(replace)
+    out = types.FunctionType(fn.__code__, g, fn.__name__ + "_complex_step", fn.__defaults__, fn.__closure__)
+    out.__qualname__ = out.__name__
+    return out
+
+
+# Not cached: the re-bound functions share their code object (file, line) with the originals, and
+# numba's cache index is keyed on those.
+_chain_cs = numba.njit(fastmath=False)(_rebind(_kinematics.chain_core, np=_np_cs))
+_accelerations_cs = numba.njit(fastmath=False)(_rebind(_dynamics.accelerations_core, chain_core=_chain_cs))
+_accelerations = numba.njit(fastmath=False)(_dynamics.accelerations_core)
+
+_CS_H = 1e-30  # complex-step size: no subtraction, so no cancellation; any tiny value works
+
+# Radau IIA, 3 stages (Hairer & Wanner, Solving ODEs II, IV.5).
+_S6 = math.sqrt(6.0)
+_RC = np.array([(4.0 - _S6) / 10.0, (4.0 + _S6) / 10.0, 1.0])
+_RA = np.array([
+    [(88.0 - 7.0 * _S6) / 360.0, (296.0 - 169.0 * _S6) / 1800.0, (-2.0 + 3.0 * _S6) / 225.0],
+    [(296.0 + 169.0 * _S6) / 1800.0, (88.0 + 7.0 * _S6) / 360.0, (-2.0 - 3.0 * _S6) / 225.0],
+    [(16.0 - _S6) / 36.0, (16.0 + _S6) / 36.0, 1.0 / 9.0],
+])
+
+def _radau_transform():
+    """Real T with T^-1 A^-1 T = [[gamma, 0, 0], [0, alpha, -beta], [0, beta, alpha]]."""
+    ai = np.linalg.inv(_RA)
+    lam, vec = np.linalg.eig(ai)
+    ir = int(np.argmin(np.abs(lam.imag)))
+    ic = int(np.argmax(lam.imag))
+    t = np.column_stack([vec[:, ir].real, vec[:, ic].real, -vec[:, ic].imag])
+    return t, np.linalg.inv(t), float(lam[ir].real), float(lam[ic].real), float(lam[ic].imag)
+
+
+_RT, _RTI, _RGAMMA, _RALPHA, _RBETA = _radau_transform()
+_NEWTON_MAX = 12
+_NEWTON_ATOL = 1e-9  # scaled units: 1e-9 of the angle noise std
+_NEWTON_RTOL = 1e-13
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels. ``ys`` is the scaled jaw state (4,), ``sc`` its scales (rad, rad, rad/s,
+# rad/s), ``gp`` = GripperParams.as_array().
+# ---------------------------------------------------------------------------------------------
+@_jit
+def _rhs(ys, tau2, tau4, c, k, gp, sc, out):
+    """Scaled time derivative of the jaw state, written into ``out`` (4,)."""
+    a2, a4, _, _, _ = _accelerations(ys[0] * sc[0], ys[1] * sc[1], ys[2] * sc[2], ys[3] * sc[3],
+                                     tau2, tau4, c, k, gp)
+    out[0] = ys[2] * sc[2] / sc[0]
+    out[1] = ys[3] * sc[3] / sc[1]
+    out[2] = a2 / sc[2]
+    out[3] = a4 / sc[3]
+
+
+@_jit
+def _jacobian(ys, tau2, tau4, c, k, gp, sc, ncol, out):
+    """Complex-step Jacobian of :func:`_rhs` w.r.t. (ys, log c, log k): first ``ncol`` columns."""
+    for j in range(ncol):
+        y = np.empty(4, dtype=np.complex128)
+        for i in range(4):
+            y[i] = ys[i] * sc[i]
+        cc = complex(c, 0.0)
+        kk = complex(k, 0.0)
+        if j < 4:
+            y[j] += complex(0.0, _CS_H * sc[j])
+        elif j == 4:
+            cc = complex(c, _CS_H * c)  # d/d(log c) = c d/dc
+        else:
+            kk = complex(k, _CS_H * k)
+        a2, a4, _, _, _ = _accelerations_cs(y[0], y[1], y[2], y[3], tau2, tau4, cc, kk, gp)
+        out[0, j] = y[2].imag / _CS_H / sc[0]
+        out[1, j] = y[3].imag / _CS_H / sc[1]
+        out[2, j] = a2.imag / _CS_H / sc[2]
+        out[3, j] = a4.imag / _CS_H / sc[3]
+
+
+@_jit
+def _lu_factor(a, piv):
+    """In-place LU with partial pivoting of the square matrix ``a``; False if singular."""
+    n = a.shape[0]
+    for col in range(n):
+        p = col
+        big = abs(a[col, col])
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > big:
+                big = abs(a[r, col])
+                p = r
+        piv[col] = p
+        if big == 0.0:
+            return False
+        if p != col:
+            for j in range(n):
+                tmp = a[col, j]
+                a[col, j] = a[p, j]
+                a[p, j] = tmp
+        inv = 1.0 / a[col, col]
+        for r in range(col + 1, n):
+            a[r, col] *= inv
+            f = a[r, col]
+            if f != 0.0:
+                for j in range(col + 1, n):
+                    a[r, j] -= f * a[col, j]
+    return True
+
+
+@_jit
+def _lu_solve(lu, piv, b):
+    """Solve in place ``lu x = b`` for b of shape (n,) or (n, m)."""
+    n = lu.shape[0]
+    b2 = b.reshape((n, -1))
+    m = b2.shape[1]
+    for i in range(n):
+        p = piv[i]
+        if p != i:
+            for j in range(m):
+                tmp = b2[i, j]
+                b2[i, j] = b2[p, j]
+                b2[p, j] = tmp
+    for i in range(n):
+        for r in range(i):
+            f = lu[i, r]
+            if f != 0.0:
+                for j in range(m):
+                    b2[i, j] -= f * b2[r, j]
+    for i in range(n - 1, -1, -1):
+        for r in range(i + 1, n):
+            f = lu[i, r]
+            if f != 0.0:
+                for j in range(m):
+                    b2[i, j] -= f * b2[r, j]
+        inv = 1.0 / lu[i, i]
+        for j in range(m):
+            b2[i, j] *= inv
+
+
+@_jit
+def _torque(tp, s, j):
+    """Torque of channel ``j`` at fraction ``s`` of the sample interval: tp[0] + tp[1] s + tp[2] s^2."""
+    return tp[0, j] + s * (tp[1, j] + s * tp[2, j])
+
+
+@_jit
+def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out):
+    """One Radau IIA step of length ``h`` s from ``ys``, over the interval fractions s0..s0 + ds.
+
+    ``tp`` (3, 2) holds the torque polynomial in the interval fraction (see :func:`_torque`).
+
+    Writes the new scaled state into ``ys_out`` and, if ``want_jac``, the exact derivative of the
+    discrete step w.r.t. (ys, log c, log k) into ``jac_out`` (4, 6). Returns False if the Newton
+    iteration did not converge.
+    """
+    ra, rc, tm, tmi = _RA, _RC, _RT, _RTI
+    tau2 = np.empty(3)
+    tau4 = np.empty(3)
+    for i in range(3):
+        tau2[i] = _torque(tp, s0 + rc[i] * ds, 0)
+        tau4[i] = _torque(tp, s0 + rc[i] * ds, 1)
+    # Simplified Newton with J0 at the start of the step, decoupled as in Hairer's RADAU5: with
+    # Z = (T (x) I) W the 12x12 iteration matrix splits into (gamma/h - J0), real 4x4, and
+    # ((alpha + i beta)/h - J0), complex 4x4.
+    j0 = np.empty((4, 6))
+    _jacobian(ys, _torque(tp, s0, 0), _torque(tp, s0, 1), c, k, gp, sc, 4, j0)
+    mr = np.empty((4, 4))
+    mc = np.empty((4, 4), dtype=np.complex128)
+    sr = _RGAMMA / h
+    scx = complex(_RALPHA / h, _RBETA / h)
+    for r in range(4):
+        for q in range(4):
+            mr[r, q] = -j0[r, q]
+            mc[r, q] = -j0[r, q]
+        mr[r, r] += sr
+        mc[r, r] += scx
+    pr = np.empty(4, dtype=np.int64)
+    pc = np.empty(4, dtype=np.int64)
+    if not (_lu_factor(mr, pr) and _lu_factor(mc, pc)):
+        return False
+    z = np.zeros((3, 4))
+    w = np.zeros((3, 4))
+    fz = np.empty((3, 4))
+    y = np.empty(4)
+    r1 = np.empty(4)
+    r23 = np.empty(4, dtype=np.complex128)
+    converged = False
+    prev = 0.0
+    for it in range(_NEWTON_MAX):
+        for i in range(3):
+            for r in range(4):
+                y[r] = ys[r] + z[i, r]
+            _rhs(y, tau2[i], tau4[i], c, k, gp, sc, fz[i])
+        # residual in W coordinates: -(Lambda (x) I) W / h + (T^-1 (x) I) F
+        for r in range(4):
+            g0 = tmi[0, 0] * fz[0, r] + tmi[0, 1] * fz[1, r] + tmi[0, 2] * fz[2, r]
+            g1 = tmi[1, 0] * fz[0, r] + tmi[1, 1] * fz[1, r] + tmi[1, 2] * fz[2, r]
+            g2 = tmi[2, 0] * fz[0, r] + tmi[2, 1] * fz[1, r] + tmi[2, 2] * fz[2, r]
+            r1[r] = g0 - sr * w[0, r]
+            r23[r] = complex(g1 - (_RALPHA * w[1, r] - _RBETA * w[2, r]) / h,
+                             g2 - (_RBETA * w[1, r] + _RALPHA * w[2, r]) / h)
+        _lu_solve(mr, pr, r1)
+        _lu_solve(mc, pc, r23)
+        err = 0.0
+        for r in range(4):
+            d0, d1, d2 = r1[r], r23[r].real, r23[r].imag
+            w[0, r] += d0
+            w[1, r] += d1
+            w[2, r] += d2
+            tol = _NEWTON_ATOL + _NEWTON_RTOL * abs(ys[r])
+            for i in range(3):
+                dz = tm[i, 0] * d0 + tm[i, 1] * d1 + tm[i, 2] * d2
+                z[i, r] = tm[i, 0] * w[0, r] + tm[i, 1] * w[1, r] + tm[i, 2] * w[2, r]
+                e = abs(dz) / tol
+                if not (e <= err):  # also catches NaN
+                    err = e
+        if it > 0:
+            theta = err / prev if prev > 0.0 else 0.0
+            if err <= 1e-3 or (theta < 1.0 and theta / (1.0 - theta) * err <= 1.0):
+                converged = True
+                break
+            if theta >= 1.0 and it > 2:
+                break  # diverging
+        prev = err
+    if not converged:
+        return False
+    for r in range(4):
+        ys_out[r] = ys[r] + z[2, r]
+    if want_jac:
+        # Implicit function theorem on G(Z; ys, p) = Z - h (A (x) I) F(ys + Z; p) = 0, with the
+        # exact Jacobian at every converged stage: (I - h A (x) J_j) dZ = h (A (x) I) dF/d(ys, p).
+        js = np.empty((3, 4, 6))
+        for i in range(3):
+            for r in range(4):
+                y[r] = ys[r] + z[i, r]
+            _jacobian(y, tau2[i], tau4[i], c, k, gp, sc, 6, js[i])
+        m = np.empty((12, 12))
+        for i in range(3):
+            for jj in range(3):
+                for r in range(4):
+                    for q in range(4):
+                        m[4 * i + r, 4 * jj + q] = ((1.0 if (i == jj and r == q) else 0.0)
+                                                    - h * ra[i, jj] * js[jj, r, q])
+        piv = np.empty(12, dtype=np.int64)
+        if not _lu_factor(m, piv):
+            return False
+        rhs = np.zeros((12, 6))
+        for i in range(3):
+            for jj in range(3):
+                wt = h * ra[i, jj]
+                for r in range(4):
+                    for q in range(6):
+                        rhs[4 * i + r, q] += wt * js[jj, r, q]
+        _lu_solve(m, piv, rhs)
+        for r in range(4):
+            for q in range(6):
+                jac_out[r, q] = rhs[8 + r, q] + (1.0 if r == q else 0.0)
+    return True
+
+
+@_jit
+def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
+    """Propagate the scaled augmented state ``x`` (6,) over ``h`` s in ``nsub`` Radau steps.
+
+    ``tp`` (3, 2): torque polynomial over the interval (see :func:`_torque`).
+
+    ``f_out`` (6, 6) receives the transition Jacobian if ``want_jac``. Returns False on failure.
+    """
+    c = math.exp(x[4])
+    k = math.exp(x[5])
+    hs = h / nsub
+    ys = x[:4].copy()
+    yn = np.empty(4)
+    jac = np.empty((4, 6))
+    if want_jac:
+        for r in range(6):
+            for q in range(6):
+                f_out[r, q] = 1.0 if r == q else 0.0
+    tmp = np.empty((4, 6))
+    for s in range(nsub):
+        if not _radau(ys, tp, s / nsub, 1.0 / nsub, hs, c, k, gp, sc, want_jac, yn, jac):
+            return False
+        if want_jac:
+            # chain rule: F_total <- F_sub F_total (the parameter rows stay the identity)
+            for r in range(4):
+                for q in range(6):
+                    acc = jac[r, q] if q >= 4 else 0.0
+                    for p in range(4):
+                        acc += jac[r, p] * f_out[p, q]
+                    tmp[r, q] = acc
+            for r in range(4):
+                for q in range(6):
+                    f_out[r, q] = tmp[r, q]
+        ys[:] = yn
+    for r in range(4):
+        x_out[r] = ys[r]
+        if not math.isfinite(ys[r]):
+            return False
+    x_out[4] = x[4]
+    x_out[5] = x[5]
+    return True
+
+
+@_jit
+def _step_many(xs, tp, h, nsub, gp, sc, out):
+    """:func:`_step` for each row of ``xs`` (the UKF's sigma points) in one compiled call."""
+    dummy = np.empty((6, 6))
+    ok = True
+    for i in range(xs.shape[0]):
+        ok = _step(xs[i], tp, h, nsub, gp, sc, False, out[i], dummy) and ok
+    return ok
+
+
+def radau_step(state, tau_a, tau_b, h, tissue_log, gripper: GripperParams | None = None, *,
+               scale=(1.0, 1.0, 1.0, 1.0), substeps: int = 1, jacobian: bool = False):
+    """One prediction step of the filters' integrator, exposed for tests and studies.
+
+    Parameters
+    ----------
+    state : array_like, shape (4,)
+        Scaled jaw state ``(theta2, theta4, theta2_dot, theta4_dot) / scale``.
+    tau_a, tau_b : array_like, shape (2,)
+        Torques (tau2, tau4) at the start and end of the step, N m (linear in between).
+    h : float
+        Step length, s.
+    tissue_log : array_like, shape (2,)
+        (log c, log k) with c in N s/m, k in N/m.
+    gripper : GripperParams, optional
+        The paper's by default.
+    scale : array_like, shape (4,)
+        Scales of the jaw states (rad, rad, rad/s, rad/s).
+    substeps : int
+        Radau steps per ``h``.
+    jacobian : bool
+        Also return the (6, 6) Jacobian of the scaled augmented state map.
+
+    Returns
+    -------
+    numpy.ndarray or (numpy.ndarray, numpy.ndarray)
+        The new scaled augmented state (6,), and its Jacobian if asked.
+    """
+    gp = (gripper or GripperParams()).as_array()
+    x = np.concatenate([np.asarray(state, float).ravel(), np.asarray(tissue_log, float).ravel()])
+    x_out = np.empty(N_X)
+    f_out = np.empty((N_X, N_X))
+    ok = _step(x, torque_poly(None, tau_a, tau_b), float(h), int(substeps), gp,
+               np.asarray(scale, float), bool(jacobian), x_out, f_out)
+    if not ok:
+        raise RuntimeError("radau_step: the Newton iteration of the implicit step did not converge")
+    return (x_out, f_out) if jacobian else x_out
+
+
+# ---------------------------------------------------------------------------------------------
+# Settings validation
+# ---------------------------------------------------------------------------------------------
+def _number(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise EstimatorError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise EstimatorError(f"{name} must be finite, got {value!r}")
+    if positive and value <= 0:
+        raise EstimatorError(f"{name} must be > 0, got {value!r}")
+    if nonneg and value < 0:
+        raise EstimatorError(f"{name} must be >= 0, got {value!r}")
+    return value
+
+
+def _pair(name: str, value, what: str, *, positive: bool = False, nonneg: bool = False):
+    """One number, or a pair (jaw 2 / jaw 4, or c / k): stored as given, returned as 2 floats."""
+    if isinstance(value, (list, tuple, np.ndarray)):
+        vals = tuple(value)
+        if len(vals) != 2:
+            raise EstimatorError(f"{name} must be one number or a pair ({what}), got {value!r}")
+        out = tuple(_number(name, v, positive=positive, nonneg=nonneg) for v in vals)
+        return out, out
+    v = _number(name, value, positive=positive, nonneg=nonneg)
+    return v, (v, v)
+
+
+def _vector(name: str, value, n: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float).ravel()
+    if arr.shape != (n,) or not np.isfinite(arr).all():
+        raise EstimatorError(f"{name} must hold {n} finite numbers, got {value!r}")
+    return arr
+
+
+# ---------------------------------------------------------------------------------------------
+# The model as the filters see it: scaled state, compiled step, process noise.
+# ---------------------------------------------------------------------------------------------
+class _Model:
+    """Everything the filters' prediction needs for one run (plain arrays: picklable)."""
+
+    def __init__(self, gripper: GripperParams, sigma_theta, torque_noise, param_walk, substeps: int):
+        g = gripper
+        self.gp = g.as_array()
+        omega = np.array([math.sqrt(g.k2 / g.I2), math.sqrt(g.k4 / g.I4)])  # jaw natural frequencies, rad/s
+        sig = np.asarray(sigma_theta, float)
+        self.scale = np.concatenate([sig, sig * omega])  # rad, rad, rad/s, rad/s
+        self.substeps = int(substeps)
+        # unmodelled torque: white, of std sigma_tau when averaged over one step -> acceleration
+        # PSD (sigma_tau / I)^2 h, Q_jaw = (sigma_tau / I)^2 [[h^4/3, h^3/2], [h^3/2, h^2]]
+        self._acc_var = (np.asarray(torque_noise, float) / np.array([g.I2, g.I4])) ** 2
+        self._walk_var = np.asarray(param_walk, float) ** 2  # (log c, log k) variance per second
+        self._q_h = math.nan
+        self._q = np.zeros((N_X, N_X))
+
+    def Q(self, h: float) -> np.ndarray:
+        """Discrete process noise (6, 6) for a step of ``h`` s, in scaled units."""
+        if abs(h - self._q_h) > 1e-9 * h:
+            q = np.zeros((N_X, N_X))
+            sc = self.scale
+            for j in range(2):
+                a, w = j, j + 2
+                v = self._acc_var[j]
+                q[a, a] = v * h ** 4 / 3.0 / sc[a] ** 2
+                q[a, w] = q[w, a] = v * h ** 3 / 2.0 / (sc[a] * sc[w])
+                q[w, w] = v * h ** 2 / sc[w] ** 2
+            q[4, 4], q[5, 5] = self._walk_var * h
+            self._q, self._q_h = q, h
+        return self._q
+
+    def step(self, x, tp, h):
+        """(x_new, F): the scaled augmented state after ``h`` s and the step's Jacobian."""
+        x_out = np.empty(N_X)
+        f_out = np.empty((N_X, N_X))
+        if not _step(x, tp, h, self.substeps, self.gp, self.scale, True, x_out, f_out):
+            raise _diverged(x, self.scale)
+        return x_out, f_out
+
+    def step_many(self, xs, tp, h):
+        """Propagate every row of ``xs`` (sigma points) over ``h`` s in one compiled call."""
+        out = np.empty_like(xs)
+        if not _step_many(xs, tp, h, self.substeps, self.gp, self.scale, out):
+            raise _diverged(xs[0], self.scale)
+        return out
+
+
+def torque_poly(before, tau_a, tau_b) -> np.ndarray:
+    """Torque polynomial over one interval, ``tau(s) = p0 + p1 s + p2 s^2`` for s in [0, 1].
+
+    Linear from ``tau_a`` (start) to ``tau_b`` (end) when ``before`` is None, else the parabola that
+    also passes through ``before = (tau_prev, r)``: the sample ``r`` intervals before the start.
+    Returns the (3, 2) coefficients (rows p0, p1, p2; columns tau2, tau4), N m.
+    """
+    ta = np.asarray(tau_a, float)
+    dp = np.asarray(tau_b, float) - ta
+    if before is None:
+        return np.stack([ta, dp, np.zeros(2)])
+    tau_m, r = before
+    p2 = (np.asarray(tau_m, float) - ta + r * dp) / (r * (1.0 + r))
+    return np.stack([ta, dp - p2, p2])
+
+
+def _diverged(x, scale) -> RuntimeError:
+    return RuntimeError(
+        "augmented filter: the implicit integration step failed (Newton did not converge) at "
+        f"theta = {x[:2] * scale[:2]} rad, c = {math.exp(x[4]):.3g} N s/m, k = {math.exp(x[5]):.3g} N/m; "
+        "the estimate has diverged: check sigma_theta, torque_noise and the torque units (N m), or "
+        "raise substeps")
+
+
+def _hx(x):
+    """Measurement: the two (scaled) angles."""
+    return x[:2]
+
+
+_H = np.zeros((2, N_X))
+_H[0, 0] = _H[1, 1] = 1.0
+
+
+def _h_jacobian(x):
+    return _H
+
+
+def _fx_single(x, dt, model=None, tp=None):
+    """filterpy's per-sigma-point transition (the subclass propagates all points at once instead)."""
+    return model.step_many(x.reshape(1, N_X), tp, dt)[0]
+
+
+class _GripperEKF(ExtendedKalmanFilter):
+    """filterpy's EKF whose ``predict_x`` (filterpy's documented override point) is the compiled
+    Radau step; it also sets F (exact step Jacobian) and Q (for the step length) for ``predict``."""
+
+    def __init__(self, model: _Model):
+        super().__init__(dim_x=N_X, dim_z=2)
+        self.model = model
+
+    def predict_x(self, u=0):
+        tp, h = u
+        x_new, self.F = self.model.step(self.x[:, 0], tp, h)
+        self.x = x_new.reshape(N_X, 1)
+        self.Q = self.model.Q(h)
+
+
+def _robust_sqrt(a):
+    """Upper factor U with U^T U = a: Cholesky, or a clipped eigen-factor when a is numerically
+    semi-definite (noise-free data make the covariance nearly singular: some state combinations
+    become known to ~1e-8 of their neighbours' spread)."""
+    try:
+        return np.linalg.cholesky(a).T
+    except np.linalg.LinAlgError:
+        lam, vec = np.linalg.eigh(0.5 * (a + a.T))
+        return np.sqrt(np.maximum(lam, 0.0))[:, None] * vec.T
+
+
+class _FastMerwePoints(MerweScaledSigmaPoints):
+    """Merwe points with the same formula as filterpy's, vectorised (filterpy builds them in a
+    Python loop: ~40 us a call, twice per sample)."""
+
+    def sigma_points(self, x, P):
+        n = self.n
+        lam = self.alpha ** 2 * (n + self.kappa) - n
+        U = self.sqrt((lam + n) * P)
+        x = np.asarray(x, float).ravel()
+        return np.concatenate([x[None, :], x + U, x - U])
+
+
+class _GripperUKF(UnscentedKalmanFilter):
+    """filterpy's UKF with two loops over sigma points replaced by array code (why: at 10 kHz the
+    Python loops alone cost more than the 100 us a sample allows)."""
+
+    def __init__(self, model: _Model, points: MerweScaledSigmaPoints, dt: float):
+        super().__init__(dim_x=N_X, dim_z=2, dt=dt, hx=_hx, fx=_fx_single, points=points)
+        self.model = model
+
+    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+        # all sigma points through the compiled step in one call; Q for this step length
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = self.model.step_many(sigmas, fx_args["tp"], dt)
+        self.Q = self.model.Q(dt)
+
+    def cross_variance(self, x, z, sigmas_f, sigmas_h):
+        return (sigmas_f - x).T @ (self.Wc[:, None] * (sigmas_h - z))
+
+    def update(self, z, R=None, UT=None, hx=None, **hx_args):
+        super().update(z, R, UT, hx, **hx_args)
+        # P - K S K^T is not exactly symmetric in floating point; keep it so for the Cholesky
+        self.P = 0.5 * (self.P + self.P.T)
+
+
+# ---------------------------------------------------------------------------------------------
+# The estimators
+# ---------------------------------------------------------------------------------------------
+_COMMON_DOC = """
+    Parameters
+    ----------
+    w0 : (float, float)
+        Prior median (c0 N s/m, k0 N/m). Default (1e-6, 1e-4): the geometric middle of the
+        paper's cases (c 8.4e-11..8.4e-3, k 2.5e-6..2.5e-3).
+    log_std0 : float or (float, float)
+        Prior std of log c and log k (dimensionless). Default 4.0: every paper case lies within
+        about 2.5 sigma of the default w0 (e**(2.5*4) ~ 2e4).
+    sigma_theta : float or (float, float)
+        Std of the white noise on the measured theta2, theta4, rad (one value, or one per jaw).
+        Set it to the sensor's noise; the default 1e-7 rad suits exact or nearly exact angles.
+        The jaw states are scaled by it internally (see the module docstring).
+    torque_noise : float or (float, float)
+        Std of an unmodelled torque on jaw 2 / jaw 4, N m, white, averaged over one sample:
+        process noise on the jaw states for model error. Default 1e-15 N m (1e-5 of the
+        ~1e-10 N m torques): the integrator's own error is far below it.
+    param_walk : float or (float, float)
+        Random-walk intensity of log c and log k, 1/sqrt(s) (var grows by ``param_walk**2`` per
+        second). 0 (default) for a constant sample; e.g. 0.1 to track a tissue change within
+        seconds, at the price of a noisier estimate.
+    rate_std0 : float
+        Prior std of the jaw rates around 0 (jaws at rest), rad/s. Default 1.0.
+    substeps : int
+        Radau steps per sample interval. Default 1 (order 5, L-stable: enough at 10 kHz).
+"""
+
+
+class _Augmented(Estimator):
+    """Shared settings, validation, state handling and read-outs of the two filters."""
+
+    uses_regressors = False
+
+    def __init__(self, *, w0=(1e-6, 1e-4), log_std0=4.0, sigma_theta=1e-7, torque_noise=1e-15,
+                 param_walk=0.0, rate_std0=1.0, substeps: int = 1, torque_interp: str = "quadratic") -> None:
+        owner = type(self).__name__
+        try:
+            w = tuple(w0)
+        except TypeError:
+            raise EstimatorError(f"{owner}.w0 must be a pair (c0 N s/m, k0 N/m), got {w0!r}") from None
+        if len(w) != 2:
+            raise EstimatorError(f"{owner}.w0 must be a pair (c0 N s/m, k0 N/m), got {w0!r}")
+        w = tuple(_number(f"{owner}.w0", v, positive=True) for v in w)
+        s_log, self._log_std0 = _pair(f"{owner}.log_std0", log_std0, "log c, log k", positive=True)
+        s_sig, self._sigma = _pair(f"{owner}.sigma_theta", sigma_theta, "rad, jaw 2 and jaw 4", positive=True)
+        s_tn, self._torque_noise = _pair(f"{owner}.torque_noise", torque_noise, "N m, jaw 2 and jaw 4",
+                                         nonneg=True)
+        s_pw, self._param_walk = _pair(f"{owner}.param_walk", param_walk, "1/sqrt(s), log c and log k",
+                                       nonneg=True)
+        rate_std0 = _number(f"{owner}.rate_std0", rate_std0, positive=True)
+        if (isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer))
+                or not 1 <= substeps <= 1000):
+            raise EstimatorError(f"{owner}.substeps must be an integer in 1..1000, got {substeps!r}")
+        if torque_interp not in ("linear", "quadratic"):
+            raise EstimatorError(f"{owner}.torque_interp must be 'linear' or 'quadratic', got {torque_interp!r}")
+        self._settings = {"w0": w, "log_std0": s_log, "sigma_theta": s_sig, "torque_noise": s_tn,
+                          "param_walk": s_pw, "rate_std0": rate_std0, "substeps": int(substeps),
+                          "torque_interp": torque_interp}
+        self._filter = None
+        self._model: _Model | None = None
+
+    # -- state --------------------------------------------------------------------------------
+    def reset(self, context: Context) -> None:
+        if not isinstance(context, Context):
+            raise EstimatorError(f"reset needs an estimators.Context, got {context!r}")
+        s = self._settings
+        model = _Model(context.gripper, self._sigma, self._torque_noise, self._param_walk, s["substeps"])
+        theta0 = _vector(f"{type(self).__name__}.reset: Context.theta0", context.theta0, 2)
+        x0 = np.concatenate([theta0 / model.scale[:2], [0.0, 0.0], np.log(s["w0"])])
+        p0 = np.diag(np.concatenate([[1.0, 1.0], (s["rate_std0"] / model.scale[2:]) ** 2,
+                                     np.square(self._log_std0)]))
+        self._model = model
+        self._dt = float(context.dt)
+        self._filter = self._build(model, x0, p0)
+        self._t_prev = math.nan
+        self._tau_prev = np.zeros(2)
+        self._tau_prev2 = None
+        self._h_prev = math.nan
+        self._residual = np.full(2, math.nan)
+
+    def _build(self, model: _Model, x0: np.ndarray, p0: np.ndarray):
+        raise NotImplementedError
+
+    def _need_state(self) -> None:
+        if self._filter is None:
+            raise EstimatorError(f"{type(self).__name__}: call reset(context) before using the estimator")
+
+    def update(self, sample: Sample) -> None:
+        self._need_state()
+        name = type(self).__name__
+        theta = _vector(f"{name}.update: Sample.theta", sample.theta, 2)
+        tau = _vector(f"{name}.update: Sample.tau", sample.tau, 2)
+        t = _number(f"{name}.update: Sample.t", sample.t)
+        z = theta / self._model.scale[:2]
+        if math.isnan(self._t_prev):
+            # first sample: no interval to integrate over, only the measurement
+            self._correct(z)
+        else:
+            h = t - self._t_prev
+            if not h > 0.0:
+                raise EstimatorError(f"{name}.update: sample times must increase, got t = {t!r} after "
+                                     f"{self._t_prev!r} s")
+            quad = self._settings["torque_interp"] == "quadratic" and self._tau_prev2 is not None
+            tp = torque_poly((self._tau_prev2, self._h_prev / h) if quad else None, self._tau_prev, tau)
+            self._predict(tp, h)
+            self._correct(z)
+            self._tau_prev2, self._h_prev = self._tau_prev, h
+        self._residual = self._innovation() * self._model.scale[:2]
+        self._t_prev = t
+        self._tau_prev = tau
+
+    def _predict(self, tp, h):
+        raise NotImplementedError
+
+    def _correct(self, z):
+        raise NotImplementedError
+
+    def _innovation(self) -> np.ndarray:
+        return np.asarray(self._filter.y, float).ravel()
+
+    def _x(self) -> np.ndarray:
+        return np.asarray(self._filter.x, float).ravel()
+
+    # -- read-outs ----------------------------------------------------------------------------
+    @property
+    def estimate(self) -> np.ndarray:
+        """(c N s/m, k N/m): exp of the filter's mean of (log c, log k), i.e. the posterior median."""
+        self._need_state()
+        return np.exp(self._x()[4:])
+
+    @property
+    def log_covariance(self) -> np.ndarray:
+        """2x2 covariance of (log c, log k), dimensionless. A copy."""
+        self._need_state()
+        P = np.asarray(self._filter.P, float)[4:, 4:]
+        return 0.5 * (P + P.T)
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """2x2 covariance of (c, k) in SI units, ``diag(c, k) log_covariance diag(c, k)`` (delta method)."""
+        w = self.estimate
+        return self.log_covariance * np.outer(w, w)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """Innovation (theta2, theta4) of the last update, rad (NaN before the first)."""
+        self._need_state()
+        return self._residual.copy()
+
+    @property
+    def jaw_state(self) -> np.ndarray:
+        """Filtered (theta2, theta4 rad, theta2_dot, theta4_dot rad/s)."""
+        self._need_state()
+        return self._x()[:4] * self._model.scale
+
+
+@register("ekf")
+class AugmentedEKF(_Augmented):
+    __doc__ = """Extended Kalman filter on (theta2, theta4, theta2_dot, theta4_dot, log c, log k).
+
+    ``filterpy.kalman.ExtendedKalmanFilter`` with the compiled Radau IIA step as the prediction and
+    its exact Jacobian as F; measurements are theta2, theta4, torques are known inputs.
+    """ + _COMMON_DOC
+
+    def _build(self, model, x0, p0):
+        f = _GripperEKF(model)
+        f.x = x0.reshape(N_X, 1)
+        f.P = p0
+        f.R = np.eye(2)  # angles scaled by their noise std
+        f.Q = model.Q(self._dt)
+        return f
+
+    def _predict(self, tp, h):
+        self._filter.predict(u=(tp, h))
+
+    def _correct(self, z):
+        self._filter.update(z.reshape(2, 1), _h_jacobian, _hx)
+
+
+@register("ukf")
+class AugmentedUKF(_Augmented):
+    __doc__ = """Unscented Kalman filter on (theta2, theta4, theta2_dot, theta4_dot, log c, log k).
+
+    ``filterpy.kalman.UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``; every sigma point is
+    propagated by the same compiled Radau IIA step as the EKF's.
+    """ + _COMMON_DOC + """    alpha, beta, kappa : float
+        Merwe sigma-point parameters. Defaults 1.0, 2.0, 0.0: the points sit sqrt(6) sigma from
+        the mean, so they see the curvature in log c, and every covariance weight is >= 0 (the
+        predicted covariance stays positive semi-definite; alpha < 1 makes the central weight
+        negative). With the default prior the points span c ~ 6e-11..2e-2 N s/m at the start,
+        which the L-stable integrator handles.
+    """
+
+    def __init__(self, *, alpha=1.0, beta=2.0, kappa=0.0, **settings) -> None:
+        alpha = _number("AugmentedUKF.alpha", alpha, positive=True)
+        if alpha > 1.0:
+            raise EstimatorError(f"AugmentedUKF.alpha must be in (0, 1], got {alpha!r}")
+        beta = _number("AugmentedUKF.beta", beta, nonneg=True)
+        kappa = _number("AugmentedUKF.kappa", kappa)
+        if alpha ** 2 * (N_X + kappa) <= 0:
+            raise EstimatorError(f"AugmentedUKF: alpha**2 * (6 + kappa) must be > 0, got alpha={alpha!r}, "
+                                 f"kappa={kappa!r}")
+        super().__init__(**settings)
+        self._settings.update(alpha=alpha, beta=beta, kappa=kappa)
+
+    def _build(self, model, x0, p0):
+        s = self._settings
+        points = _FastMerwePoints(N_X, s["alpha"], s["beta"], s["kappa"], sqrt_method=_robust_sqrt)
+        f = _GripperUKF(model, points, self._dt)
+        f.x = x0.copy()
+        f.P = p0
+        f.R = np.eye(2)
+        f.Q = model.Q(self._dt)
+        f.sigmas_f = points.sigma_points(f.x, f.P)  # update() before any predict() needs them
+        return f
+
+    def _predict(self, tp, h):
+        self._filter.predict(dt=h, tp=tp)
+
+    def _correct(self, z):
+        self._filter.update(z)
