@@ -41,8 +41,10 @@ COLUMNS = ("t", "theta2", "theta4", "theta2_dot", "theta4_dot", "theta2_ddot", "
 STATE_SCALE = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])
 N_STATES = len(STATE_SCALE)
 _RESTART_EVERY = 1.0  # s
-#: Default relative tolerance per engine: Radau through python-control costs ~45 s per simulated
-#: second at 1e-7 already, and is within 2e-7 of a 1e-11 reference there.
+#: Default relative tolerance per engine, each within ~5e-8 of a rtol-1e-12 reference on the paper
+#: cases (benchmarks/bench_simulation.py). Radau through python-control costs ~30 s per simulated
+#: second at 1e-7 already. LSODA at 1e-8 would be ~25 % cheaper on the stiff case 2, but misses the
+#: 1e-6 agreement on case 3's first 40 ms, where theta4 is still tiny.
 DEFAULT_RTOL = {"fast": 1e-9, "control": 1e-7}
 
 
