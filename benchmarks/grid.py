@@ -76,6 +76,7 @@ __all__ = [
     "SCENARIOS",
     "TUNING",
     "PAPER_TUNING",
+    "QUICK_TUNING",
     "PROFILES",
     "profile",
     "load_grid",
@@ -320,19 +321,24 @@ class EstimatorSpec:
 #: and ``rls-0.9995`` (lam = 0.9995, memory ~4000 samples: the low-noise choice for a constant
 #: sample), both compiled (~1e6 samples/s). First seed only: ``kf`` (filterpy, ~6e3 samples/s, given
 #: the regression noise level as ``r`` so that its sigma and NEES mean something), ``static``
-#: (Python loop, ~3e4 samples/s) and the augmented ``ekf``/``ukf`` (~3e3 samples/s measured), these
-#: two on the paper samples and the first 10 random tissues only, at the full 2 kHz (at 1 kHz they
-#: diverge: the jaw resonance, 780 Hz, is then above Nyquist). ``kf``, ``ekf`` and ``ukf`` are told
+#: (Python loop, ~1e4 samples/s) on the paper samples and the first 20 random tissues, and the
+#: augmented ``ekf``/``ukf`` (~2e3 and ~1e3 samples/s measured) on the paper samples and the first
+#: 5 random tissues, at the full 2 kHz (at 1 kHz they diverge: the jaw resonance, 780 Hz, is then
+#: above Nyquist). ``kf``, ``ekf`` and ``ukf`` are told
 #: the noise level (``r``, ``sigma_theta``). A registered estimator not listed here runs with its
 #: defaults, on every sample and every seed.
 TUNING: tuple[EstimatorSpec, ...] = (
     EstimatorSpec("rls"),
     EstimatorSpec("rls", label="rls-0.9995", settings=(("lam", 0.9995),)),
-    EstimatorSpec("kf", max_seeds=1, nees=True, noise_setting="r"),
-    EstimatorSpec("static", max_seeds=1),
-    EstimatorSpec("ekf", max_seeds=1, max_random=10, nees=True, angle_noise_setting="sigma_theta"),
-    EstimatorSpec("ukf", max_seeds=1, max_random=10, nees=True, angle_noise_setting="sigma_theta"),
+    EstimatorSpec("kf", max_seeds=1, max_random=20, nees=True, noise_setting="r"),
+    EstimatorSpec("static", max_seeds=1, max_random=20),
+    EstimatorSpec("ekf", max_seeds=1, max_random=5, nees=True, angle_noise_setting="sigma_theta"),
+    EstimatorSpec("ukf", max_seeds=1, max_random=5, nees=True, angle_noise_setting="sigma_theta"),
 )
+
+#: The quick profile's budget: as :data:`TUNING`, but kf, ekf and ukf on the paper samples only.
+QUICK_TUNING: tuple[EstimatorSpec, ...] = tuple(
+    replace(e, max_random=0) if e.name in ("kf", "ekf", "ukf") else e for e in TUNING)
 
 #: The paper profile's budget (10 s at 10 kHz = 1e5 samples a run): ``kf`` and ``static`` are fed
 #: every 10th sample (1 kHz), ``ekf``/``ukf`` every 5th (2 kHz), on the first seed.
@@ -507,13 +513,14 @@ class Grid:
 
 
 #: ``quick``: every estimator and scenario at two noise levels (inf, 40 dB), 2 seeds, the three
-#: paper samples and 2 random tissues; 1 s at 2 kHz (< 2 min on 2 cores).
+#: paper samples and 2 random tissues; 0.5 s at 2 kHz, :data:`QUICK_TUNING` (< 2 min on 2 cores).
 #: ``paper``: the paper's three samples, 10 s at 10 kHz (its error figures are over [5, 10] s),
 #: every noise level, 3 seeds, :data:`PAPER_TUNING`.
 #: ``full``: 3 paper + 100 random samples x every scenario x 4 noise levels x 10 seeds, 1 s at
 #: 2 kHz, :data:`TUNING` (< 30 min on 2 cores).
 PROFILES: dict[str, Grid] = {
-    "quick": Grid(name="quick", n_random=2, snr_db=(math.inf, 40.0), seeds=(0, 1)),
+    "quick": Grid(name="quick", n_random=2, snr_db=(math.inf, 40.0), seeds=(0, 1), duration=0.5,
+                  tuning=QUICK_TUNING),
     "paper": Grid(name="paper", n_random=0, seeds=(0, 1, 2), duration=10.0, rate=10_000.0,
                   tuning=PAPER_TUNING),
     "full": Grid(name="full", n_random=100, seeds=tuple(range(10))),

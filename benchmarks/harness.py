@@ -310,6 +310,7 @@ def run_job(job: Job, done: frozenset[str] = frozenset()) -> list[tuple[str, dic
         return [(p.key, {"seeds": p.seeds, "rows": [{"error": msg, "grip": ""} for _ in p.seeds], "curve": None})
                 for p in todo]
     grip = clean.attrs["grip"]["status"] if "grip" in clean.attrs else ""
+    clean.attrs = {}  # pandas deep-copies attrs on every column access: 20 % of a run's time
     truth = clean[["t", "c_true", "k_true"]]
     results = {p.key: {"seeds": p.seeds, "rows": [None] * len(p.seeds), "curve": None} for p in todo}
     groups: dict[tuple, list[Part]] = {}

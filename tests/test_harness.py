@@ -1,0 +1,294 @@
+"""benchmarks.harness and benchmarks.grid: a tiny sweep, rerun, resume, Dask, and the CLI's errors."""
+
+import math
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import estimators
+from benchmarks import harness
+from benchmarks.grid import PROFILES, SCENARIOS, EstimatorSpec, Grid, GridError, load_grid, profile, random_tissues
+from benchmarks.metrics import TIMING_COLUMNS
+from estimators.base import Estimator, register
+
+
+class BatchLeastSquares(Estimator):
+    """A user's estimator (growing-window least squares), registered from outside the package."""
+
+    def __init__(self, *, ridge: float = 0.0):
+        self._settings = {"ridge": ridge}
+
+    def reset(self, context):
+        self._A = np.zeros((2, 2))
+        self._b = np.zeros(2)
+        self._w = np.array([1e-9, 1e-7])
+        self._e = np.full(2, np.nan)
+
+    def update(self, sample):
+        y, phi = np.atleast_1d(sample.y), np.atleast_2d(sample.phi)
+        self._e = y - phi @ self._w
+        s = np.abs(phi).max(axis=0) + 1e-300  # column scaling: c and k columns differ by decades
+        self._A += (phi / s).T @ (phi / s)
+        self._b += (phi / s).T @ y
+        if np.linalg.matrix_rank(self._A) == 2:
+            self._w = np.linalg.solve(self._A + self._settings["ridge"] * np.eye(2), self._b) / s
+
+    @property
+    def estimate(self):
+        return self._w.copy()
+
+    @property
+    def covariance(self):
+        return np.full((2, 2), np.nan)
+
+    @property
+    def residual(self):
+        return self._e.copy()
+
+
+if "user-ls" not in estimators.available():
+    register("user-ls")(BatchLeastSquares)
+
+TINY = Grid(name="tiny", paper_cases=(1,), n_random=1, snr_db=(math.inf, 40.0), seeds=(0, 1), duration=0.2,
+            scenarios=("exact-state", "angles-only", "open-loop", "tissue-switch"), estimators=("rls", "user-ls"))
+TIMING = list(TIMING_COLUMNS)
+
+
+def _text(path, drop=()):
+    """A CSV as strings (byte-level comparison), without the timing columns."""
+    df = pd.read_csv(path, dtype=str, keep_default_na=False)
+    return df.drop(columns=[c for c in df.columns if any(d in c for d in drop)])
+
+
+@pytest.fixture(scope="module")
+def first_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "a"
+    return harness.run_grid(TINY, out, jobs=1, progress=False)
+
+
+def test_rows_columns_and_files(first_run):
+    runs = first_run.runs
+    assert (runs["error"].fillna("") == "").all(), runs["error"].unique()
+    # one row per (sample, scenario, estimator, noise, seed); at inf dB only the first seed
+    assert len(runs) == 2 * 4 * 2 * (1 + 2)
+    assert set(runs.loc[runs.snr_db == math.inf, "seed"]) == {0}
+    assert not runs.duplicated(["sample", "scenario", "estimator", "snr_db", "seed"]).any()
+    for col in ("c_rel_err", "k_settle_5pct_s", "c_rmse", "k_bias", "crlb_c_std", "c_efficiency", "identifiable_c",
+                "nees", "wall_time_s", "us_per_update"):
+        assert col in runs.columns
+    for f in ("runs.csv", "summary.csv", "summary.md", "error_vs_snr.png", "convergence.png", "manifest.json"):
+        assert (first_run.out / f).stat().st_size > 0
+    assert not list(first_run.out.glob(".*.tmp"))
+    # the paper setting: exact states, no noise: RLS recovers paper case 1 (0.2 s of data: to 1e-6)
+    ex = runs[(runs["sample"] == "paper-1") & (runs.scenario == "exact-state") & (runs.estimator == "rls")
+              & (runs.snr_db == math.inf)].iloc[0]
+    assert abs(ex.c_rel_err) < 1e-6 and abs(ex.k_rel_err) < 1e-6
+    assert ex.identifiable_c and ex.identifiable_k
+    # open-loop and angles-only are one recipe: computed once, the same numbers
+    a = runs[runs.scenario == "angles-only"].drop(columns=["scenario"] + TIMING).reset_index(drop=True)
+    b = runs[runs.scenario == "open-loop"].drop(columns=["scenario"] + TIMING).reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b)
+    # noise costs accuracy, and the bound grows with it
+    ao = runs[(runs.scenario == "angles-only") & (runs.estimator == "rls") & (runs["sample"] == "paper-1")]
+    assert (ao[ao.snr_db == 40.0].crlb_k_rel > ao[ao.snr_db == math.inf].crlb_k_rel.iloc[0]).all()
+    # summary: one row per cell, seeds aggregated
+    s = first_run.summary
+    assert len(s) == 2 * 4 * 2 * 2
+    assert set(s.loc[s.snr_db == 40.0, "n_runs"]) == {2} and set(s.loc[s.snr_db == math.inf, "n_runs"]) == {1}
+
+
+def test_rerun_gives_identical_numbers(first_run, tmp_path):
+    second = harness.run_grid(TINY, tmp_path / "b", jobs=2, progress=False)
+    assert second.computed == first_run.computed and second.reused == 0
+    pd.testing.assert_frame_equal(_text(first_run.out / "runs.csv", TIMING), _text(second.out / "runs.csv", TIMING))
+    pd.testing.assert_frame_equal(_text(first_run.out / "summary.csv", ["us_per_update"]),
+                                  _text(second.out / "summary.csv", ["us_per_update"]))
+
+
+def test_resume_recomputes_only_missing_parts(first_run, tmp_path):
+    out = tmp_path / "c"
+    out.mkdir()
+    (out / "parts").mkdir()
+    parts = sorted((first_run.out / "parts").glob("*.pkl"))
+    for p in parts[2:]:  # an interrupted run: all but two parts were written
+        (out / "parts" / p.name).write_bytes(p.read_bytes())
+    res = harness.run_grid(TINY, out, jobs=1, progress=False)
+    assert res.computed == 2 and res.reused == len(parts) - 2
+    # the reused rows are untouched, timing included; the recomputed ones match but for timing
+    pd.testing.assert_frame_equal(_text(first_run.out / "runs.csv", TIMING), _text(out / "runs.csv", TIMING))
+    again = harness.run_grid(TINY, out, jobs=1, progress=False)
+    assert again.computed == 0 and again.jobs_run == 0
+    pd.testing.assert_frame_equal(_text(out / "runs.csv"), _text(again.out / "runs.csv"))
+
+
+def test_interrupted_run_leaves_parts_and_no_report(tmp_path, monkeypatch):
+    out = tmp_path / "d"
+    real = harness.run_job
+    calls = []
+
+    def flaky(job, done=frozenset()):
+        if calls:
+            raise KeyboardInterrupt
+        calls.append(job.key)
+        return real(job, done)
+
+    monkeypatch.setattr(harness, "run_job", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        harness.run_grid(TINY, out, jobs=1, progress=False)
+    written = list((out / "parts").glob("*.pkl"))
+    assert written and not (out / "runs.csv").exists()
+    monkeypatch.setattr(harness, "run_job", real)
+    res = harness.run_grid(TINY, out, jobs=1, progress=False)
+    assert res.reused == len(written) and res.computed > 0
+
+
+def test_dask_cluster_gives_the_local_numbers(first_run, tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp", host="127.0.0.1",
+                                  dashboard_address=None) as cluster:
+        res = harness.run_grid(TINY, tmp_path / "e", scheduler=cluster.scheduler_address, progress=False)
+    assert res.computed == first_run.computed
+    pd.testing.assert_frame_equal(_text(first_run.out / "runs.csv", TIMING), _text(res.out / "runs.csv", TIMING))
+
+
+def test_registered_estimators_join_by_default():
+    specs = harness.resolve_estimators(replace(TINY, estimators=None))
+    labels = [s.label for s, _ in specs]
+    assert "user-ls" in labels and "rls" in labels and "rls-0.9995" in labels
+    assert set(estimators.available()) <= {s.name for s, _ in specs}
+
+
+def _tiny_toml(tmp_path, extra=""):
+    f = tmp_path / "tiny.toml"
+    f.write_text(f"""
+[grid]
+duration_s = 0.2
+snr_db = [inf, 40.0]
+seeds = [0]
+paper_cases = [1]
+n_random = 0
+scenarios = ["exact-state", "liver-mismatch"]
+estimators = ["rls", "rls-fast"]
+
+[[sample]]
+name = "liver"
+c = 1e-5
+k = 1e-3
+
+[[scenario]]
+name = "liver-mismatch"
+measurement = "exact-state"
+mismatch = {{ I2 = 1.05 }}
+
+[[estimator]]
+name = "rls"
+label = "rls-fast"
+settings = {{ lam = 0.95 }}
+{extra}""")
+    return f
+
+
+def test_cli_runs_a_grid_file(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert harness.bench_command(["--profile", "quick", "--grid", str(_tiny_toml(tmp_path)), "--out", str(out),
+                                  "--jobs", "1", "--quiet"]) == 0
+    runs = pd.read_csv(out / "runs.csv")
+    assert set(runs["sample"]) == {"paper-1", "liver"}
+    assert set(runs["scenario"]) == {"exact-state", "liver-mismatch"}
+    assert set(runs["estimator"]) == {"rls", "rls-fast"}
+    assert "runs" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--profile", "huge"], "unknown profile 'huge'"),
+    (["--jobs", "0"], "--jobs must be >= 1"),
+    (["--grid", "missing.toml"], "no such grid file"),
+    ([], None),  # --out missing: argparse's message
+])
+def test_cli_bad_arguments_exit_2_with_one_line_and_no_output(tmp_path, capsys, argv, message):
+    out = tmp_path / "never"
+    args = argv if argv == [] else [*argv, "--out", str(out)]
+    assert harness.bench_command(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("microgrip bench: error:") and "\n" not in err
+    if message:
+        assert message in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("extra, message", [
+    ('[[estimator]]\nname = "nope"\n', "unknown estimator"),
+    ('[[estimator]]\nname = "rls"\nlabel = "bad-lam"\nsettings = { lam = 2.0 }\n', "lam"),
+    ('[grid]\nbogus = 1\n', None),  # a second [grid] table: invalid TOML
+    ('[[scenario]]\nname = "x"\nmeasurement = "telepathy"\n', "measurement must be one of"),
+])
+def test_cli_bad_grid_files(tmp_path, capsys, extra, message):
+    f = _tiny_toml(tmp_path, extra)
+    if "bad-lam" in extra:
+        f.write_text(f.read_text().replace('estimators = ["rls", "rls-fast"]', 'estimators = ["rls", "bad-lam"]'))
+    if "nope" in extra:
+        f.write_text(f.read_text().replace('estimators = ["rls", "rls-fast"]', 'estimators = ["nope"]'))
+    out = tmp_path / "never"
+    assert harness.bench_command(["--grid", str(f), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("microgrip bench: error:") and "\n" not in err
+    if message:
+        assert message in err
+    assert not out.exists()
+
+
+def test_cli_scheduler_without_dask(tmp_path, capsys, monkeypatch):
+    monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import fails as if not installed
+    out = tmp_path / "never"
+    assert harness.bench_command(["--scheduler", "tcp://127.0.0.1:1", "--out", str(out)]) == 2
+    assert "pip install microgrip[cluster]" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_grid_file_errors_name_the_problem(tmp_path):
+    f = tmp_path / "g.toml"
+    f.write_text("[grid]\nsnr_db = 40\n")
+    with pytest.raises(GridError, match="snr_db must be a list"):
+        load_grid(f, profile("quick"))
+    f.write_text("[grid]\nscenarios = ['nope']\n")
+    with pytest.raises(GridError, match="unknown scenario 'nope'"):
+        load_grid(f, profile("quick"))
+    f.write_text("[[sample]]\nname = 'x'\nc = -1.0\nk = 1.0\n")
+    with pytest.raises(GridError, match="c must be > 0"):
+        load_grid(f, profile("quick"))
+    f.write_text("[grid\n")
+    with pytest.raises(GridError, match="not valid TOML"):
+        load_grid(f, profile("quick"))
+
+
+def test_profiles_cover_the_issue():
+    names = {s.name for s in SCENARIOS}
+    assert {"exact-state", "angles-only", "tissue-switch", "model-mismatch", "closed-loop", "open-loop"} <= names
+    quick, full, paper = PROFILES["quick"], PROFILES["full"], PROFILES["paper"]
+    assert len(quick.selected_scenarios()) == len(SCENARIOS) and len(quick.snr_db) >= 2
+    assert len(full.samples()) >= 100 and len(full.seeds) >= 10
+    assert set(full.snr_db) == {math.inf, 60.0, 40.0, 20.0}
+    assert paper.duration == 10.0 and [s.name for s in paper.samples()] == ["paper-1", "paper-2", "paper-3"]
+    with pytest.raises(GridError, match="unknown profile"):
+        profile("nope")
+
+
+def test_random_tissues_are_seeded_log_uniform_and_prefix_stable():
+    a = random_tissues(50, 7)
+    assert random_tissues(5, 7) == a[:5]
+    c = np.array([s.c for s in a])
+    k = np.array([s.k for s in a])
+    assert ((c >= 1e-10) & (c <= 1e-2)).all() and ((k >= 1e-6) & (k <= 1e-2)).all()
+    assert np.log10(c).std() > 1.5  # spread over decades, not clustered
+    assert random_tissues(5, 8) != a[:5]
+
+
+def test_estimator_spec_validation():
+    with pytest.raises(GridError, match="decimate"):
+        EstimatorSpec("rls", decimate=0)
+    with pytest.raises(GridError, match="max_seeds"):
+        EstimatorSpec("rls", max_seeds=0)
+    assert EstimatorSpec("rls", settings=(("lam", 0.9),)).kwargs == {"lam": 0.9}
