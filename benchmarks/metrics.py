@@ -430,18 +430,22 @@ def summary_markdown(summary: pd.DataFrame, title: str = "Benchmark summary", ma
 
 
 def best_estimator(summary: pd.DataFrame, snr_db: float, scenario: str = "angles-only",
-                   samples=None) -> pd.DataFrame:
+                   samples=None, common: bool = True) -> pd.DataFrame:
     """Estimators ranked for one noise level and scenario, best first.
 
     The score of an estimator on a sample is the larger of its median c and k errors, counting
     only the parameters the bound says are identifiable there; an identifiable parameter that the
     estimator does not estimate (NaN) scores inf. The ranking is by the median score over
-    ``samples`` (default: all). Returns one row per estimator: ``estimator``, ``c_err``,
+    ``samples`` (default: all; with ``common``, only those on which every estimator ran, since a
+    budget may run the slow ones on a subset). Returns one row per estimator: ``estimator``, ``c_err``,
     ``k_err`` (median over samples of the per-sample median errors), ``score``, ``samples``.
     """
     s = summary[(summary["scenario"] == scenario) & (summary["snr_db"] == float(snr_db))]
     if samples is not None:
         s = s[s["sample"].isin(list(samples))]
+    if common and len(s):
+        shared = set.intersection(*s.groupby("estimator")["sample"].agg(set))
+        s = s[s["sample"].isin(shared)]
     terms = []
     for p in ("c", "k"):
         err = s[f"{p}_abs_rel_err_median"].astype(float)
