@@ -213,28 +213,14 @@ def _torque(tp, s, j):
 
 
 @_jit
-def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out):
-    """One Radau IIA step of length ``h`` s from ``ys``, over the interval fractions s0..s0 + ds.
+def _newton_matrices(ys, tp, s0, h, c, k, gp, sc, mr, pr, mc, pc):
+    """LU factors of RADAU5's decoupled simplified-Newton matrices, J0 at the step's start.
 
-    ``tp`` (3, 2) holds the torque polynomial in the interval fraction (see :func:`_torque`).
-
-    Writes the new scaled state into ``ys_out`` and, if ``want_jac``, the exact derivative of the
-    discrete step w.r.t. (ys, log c, log k) into ``jac_out`` (4, 6). Returns False if the Newton
-    iteration did not converge.
+    With Z = (T (x) I) W the 12x12 iteration matrix I - h A (x) J0 splits into (gamma/h - J0),
+    real 4x4, and ((alpha + i beta)/h - J0), complex 4x4 (Hairer & Wanner IV.8).
     """
-    ra, rc, tm, tmi = _RA, _RC, _RT, _RTI
-    tau2 = np.empty(3)
-    tau4 = np.empty(3)
-    for i in range(3):
-        tau2[i] = _torque(tp, s0 + rc[i] * ds, 0)
-        tau4[i] = _torque(tp, s0 + rc[i] * ds, 1)
-    # Simplified Newton with J0 at the start of the step, decoupled as in Hairer's RADAU5: with
-    # Z = (T (x) I) W the 12x12 iteration matrix splits into (gamma/h - J0), real 4x4, and
-    # ((alpha + i beta)/h - J0), complex 4x4.
     j0 = np.empty((4, 6))
     _jacobian(ys, _torque(tp, s0, 0), _torque(tp, s0, 1), c, k, gp, sc, 4, j0)
-    mr = np.empty((4, 4))
-    mc = np.empty((4, 4), dtype=np.complex128)
     sr = _RGAMMA / h
     scx = complex(_RALPHA / h, _RBETA / h)
     for r in range(4):
@@ -243,10 +229,27 @@ def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out):
             mc[r, q] = -j0[r, q]
         mr[r, r] += sr
         mc[r, r] += scx
-    pr = np.empty(4, dtype=np.int64)
-    pc = np.empty(4, dtype=np.int64)
-    if not (_lu_factor(mr, pr) and _lu_factor(mc, pc)):
-        return False
+    return _lu_factor(mr, pr) and _lu_factor(mc, pc)
+
+
+@_jit
+def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out, mr, pr, mc, pc):
+    """One Radau IIA step of length ``h`` s from ``ys``, over the interval fractions s0..s0 + ds.
+
+    ``tp`` (3, 2) holds the torque polynomial in the interval fraction (see :func:`_torque`);
+    (mr, pr, mc, pc) are the Newton matrices of :func:`_newton_matrices` (for this or a nearby
+    state: they only set the convergence rate, not the result).
+    Writes the new scaled state into ``ys_out`` and, if ``want_jac``, the exact derivative of the
+    discrete step w.r.t. (ys, log c, log k) into ``jac_out`` (4, 6). Returns False if the Newton
+    iteration did not converge.
+    """
+    ra, rc, tm, tmi = _RA, _RC, _RT, _RTI
+    sr = _RGAMMA / h
+    tau2 = np.empty(3)
+    tau4 = np.empty(3)
+    for i in range(3):
+        tau2[i] = _torque(tp, s0 + rc[i] * ds, 0)
+        tau4[i] = _torque(tp, s0 + rc[i] * ds, 1)
     z = np.zeros((3, 4))
     w = np.zeros((3, 4))
     fz = np.empty((3, 4))
@@ -328,12 +331,13 @@ def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out):
 
 
 @_jit
-def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
+def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, mr, pr, mc, pc, shared):
     """Propagate the scaled augmented state ``x`` (6,) over ``h`` s in ``nsub`` Radau steps.
 
-    ``tp`` (3, 2): torque polynomial over the interval (see :func:`_torque`).
-
-    ``f_out`` (6, 6) receives the transition Jacobian if ``want_jac``. Returns False on failure.
+    ``tp`` (3, 2): torque polynomial over the interval (see :func:`_torque`). ``f_out`` (6, 6)
+    receives the transition Jacobian if ``want_jac``. If ``shared``, (mr, pr, mc, pc) hold Newton
+    matrices from a nearby state for the first substep (recomputed if they fail to converge).
+    Returns False on failure.
     """
     c = math.exp(x[4])
     k = math.exp(x[5])
@@ -347,8 +351,16 @@ def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
                 f_out[r, q] = 1.0 if r == q else 0.0
     tmp = np.empty((4, 6))
     for s in range(nsub):
-        if not _radau(ys, tp, s / nsub, 1.0 / nsub, hs, c, k, gp, sc, want_jac, yn, jac):
-            return False
+        s0, ds = s / nsub, 1.0 / nsub
+        ok = False
+        if shared and s == 0:
+            ok = _radau(ys, tp, s0, ds, hs, c, k, gp, sc, want_jac, yn, jac, mr, pr, mc, pc)
+        if not ok:
+            if not _newton_matrices(ys, tp, s0, hs, c, k, gp, sc, mr, pr, mc, pc):
+                return False
+            if not _radau(ys, tp, s0, ds, hs, c, k, gp, sc, want_jac, yn, jac, mr, pr, mc, pc):
+                return False
+            shared = False  # the matrices are now this state's
         if want_jac:
             # chain rule: F_total <- F_sub F_total (the parameter rows stay the identity)
             for r in range(4):
@@ -371,13 +383,191 @@ def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
 
 
 @_jit
+def _matrices():
+    return (np.empty((4, 4)), np.empty(4, dtype=np.int64), np.empty((4, 4), dtype=np.complex128),
+            np.empty(4, dtype=np.int64))
+
+
+@_jit
+def _step_one(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
+    """:func:`_step` with its own Newton matrices."""
+    mr, pr, mc, pc = _matrices()
+    return _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, mr, pr, mc, pc, False)
+
+
+@_jit
 def _step_many(xs, tp, h, nsub, gp, sc, out):
-    """:func:`_step` for each row of ``xs`` (the UKF's sigma points) in one compiled call."""
+    """:func:`_step` for each row of ``xs`` (the UKF's sigma points) in one compiled call.
+
+    The Newton matrices of the first row (the mean) are shared by all rows: they only set the
+    convergence rate, and a row for which they do not converge gets its own.
+    """
     dummy = np.empty((6, 6))
+    mr, pr, mc, pc = _matrices()
+    x0 = xs[0]
+    if not _newton_matrices(x0[:4].copy(), tp, 0.0, h / nsub, math.exp(x0[4]), math.exp(x0[5]), gp, sc,
+                            mr, pr, mc, pc):
+        return False
     ok = True
+    m2, p2, c2, q2 = _matrices()
     for i in range(xs.shape[0]):
-        ok = _step(xs[i], tp, h, nsub, gp, sc, False, out[i], dummy) and ok
+        m2[:] = mr
+        p2[:] = pr
+        c2[:] = mc
+        q2[:] = pc
+        ok = _step(xs[i], tp, h, nsub, gp, sc, False, out[i], dummy, m2, p2, c2, q2, True) and ok
     return ok
+
+
+@_jit
+def _ekf_update(x, P, z, r, x_out, P_out, K):
+    """Kalman update of scaled prior (x, P) by the scaled angles z (H = [I 0], R = I).
+
+    The parameter rows of the optimal gain are scaled down when they would move log c or log k
+    by more than ``r`` (a trust region; r = inf: the plain EKF update). The covariance is the
+    Joseph form, exact for whichever gain is used. Returns the factor applied to those rows.
+    """
+    a, b, d = P[0, 0] + 1.0, P[0, 1], P[1, 1] + 1.0
+    det = a * d - b * b
+    si00, si01, si11 = d / det, -b / det, a / det
+    y0, y1 = z[0] - x[0], z[1] - x[1]
+    for i in range(N_X):
+        K[i, 0] = P[i, 0] * si00 + P[i, 1] * si01
+        K[i, 1] = P[i, 0] * si01 + P[i, 1] * si11
+    step = max(abs(K[4, 0] * y0 + K[4, 1] * y1), abs(K[5, 0] * y0 + K[5, 1] * y1))
+    scale = 1.0
+    if step > r:
+        scale = r / step
+        for i in range(4, N_X):
+            K[i, 0] *= scale
+            K[i, 1] *= scale
+    for i in range(N_X):
+        x_out[i] = x[i] + K[i, 0] * y0 + K[i, 1] * y1
+    # Joseph form: (I - K H) P (I - K H)^T + K K^T
+    A = np.empty((N_X, N_X))
+    for i in range(N_X):
+        for j in range(N_X):
+            A[i, j] = P[i, j] - K[i, 0] * P[0, j] - K[i, 1] * P[1, j]
+    for i in range(N_X):
+        for j in range(i, N_X):
+            v = A[i, j] - A[i, 0] * K[j, 0] - A[i, 1] * K[j, 1] + K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1]
+            P_out[i, j] = v
+            P_out[j, i] = v
+    return scale
+
+
+@_jit
+def _sqrt_upper(a, U):
+    """Upper U with U^T U = a: Cholesky; a clipped eigen-factor if a is numerically semi-definite.
+
+    Noise-free data make the covariance nearly singular (some state combinations become known
+    to ~1e-8 of their neighbours' spread), where a plain Cholesky fails on round-off.
+    """
+    n = a.shape[0]
+    L = np.zeros((n, n))
+    ok = True
+    for j in range(n):
+        d = a[j, j]
+        for q in range(j):
+            d -= L[j, q] * L[j, q]
+        if not d > 0.0:
+            ok = False
+            break
+        L[j, j] = math.sqrt(d)
+        for i in range(j + 1, n):
+            v = a[i, j]
+            for q in range(j):
+                v -= L[i, q] * L[j, q]
+            L[i, j] = v / L[j, j]
+    if ok:
+        for i in range(n):
+            for j in range(n):
+                U[i, j] = L[j, i]
+        return
+    lam, vec = np.linalg.eigh(0.5 * (a + a.T))
+    for i in range(n):
+        sq = math.sqrt(lam[i]) if lam[i] > 0.0 else 0.0
+        for j in range(n):
+            U[i, j] = sq * vec[j, i]
+
+
+@_jit
+def _merwe_sigmas(x, P, spread, out):
+    """Merwe sigma points (2n+1, n) as filterpy's: x, x + U[k], x - U[k], U^T U = spread * P."""
+    n = x.shape[0]
+    U = np.empty((n, n))
+    _sqrt_upper(spread * P, U)
+    for j in range(n):
+        out[0, j] = x[j]
+    for k in range(n):
+        for j in range(n):
+            out[k + 1, j] = x[j] + U[k, j]
+            out[n + k + 1, j] = x[j] - U[k, j]
+
+
+@_jit
+def _ukf_predict(x, P, Q, wm, wc, spread, tp, h, nsub, gp, sc, sig_f, x_out, P_out):
+    """filterpy's UKF predict in one call: sigma points of (x, P), each through the Radau step,
+    unscented transform + Q into (x_out, P_out), then sigma points of the prior into ``sig_f``."""
+    m, n = sig_f.shape
+    sig = np.empty((m, n))
+    _merwe_sigmas(x, P, spread, sig)
+    if not _step_many(sig, tp, h, nsub, gp, sc, sig_f):
+        return False
+    for j in range(n):
+        acc = 0.0
+        for i in range(m):
+            acc += wm[i] * sig_f[i, j]
+        x_out[j] = acc
+    for a in range(n):
+        for b in range(a, n):
+            acc = Q[a, b]
+            for i in range(m):
+                acc += wc[i] * (sig_f[i, a] - x_out[a]) * (sig_f[i, b] - x_out[b])
+            P_out[a, b] = acc
+            P_out[b, a] = acc
+    _merwe_sigmas(x_out, P_out, spread, sig_f)
+    return True
+
+
+@_jit
+def _ukf_update(x, P, sig_f, wm, wc, z, x_out, P_out, K, y, S, SI):
+    """filterpy's UKF update for h(x) = x[:2], R = I (scaled), in one call; P kept symmetric."""
+    m, n = sig_f.shape
+    zp0 = 0.0
+    zp1 = 0.0
+    for i in range(m):
+        zp0 += wm[i] * sig_f[i, 0]
+        zp1 += wm[i] * sig_f[i, 1]
+    s00, s01, s11 = 1.0, 0.0, 1.0
+    pxz = np.zeros((n, 2))
+    for i in range(m):
+        d0 = sig_f[i, 0] - zp0
+        d1 = sig_f[i, 1] - zp1
+        s00 += wc[i] * d0 * d0
+        s01 += wc[i] * d0 * d1
+        s11 += wc[i] * d1 * d1
+        for a in range(n):
+            da = wc[i] * (sig_f[i, a] - x[a])
+            pxz[a, 0] += da * d0
+            pxz[a, 1] += da * d1
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+    S[0, 0], S[0, 1], S[1, 0], S[1, 1] = s00, s01, s01, s11
+    SI[0, 0], SI[0, 1], SI[1, 0], SI[1, 1] = i00, i01, i01, i11
+    y[0] = z[0] - zp0
+    y[1] = z[1] - zp1
+    for a in range(n):
+        K[a, 0] = pxz[a, 0] * i00 + pxz[a, 1] * i01
+        K[a, 1] = pxz[a, 0] * i01 + pxz[a, 1] * i11
+        x_out[a] = x[a] + K[a, 0] * y[0] + K[a, 1] * y[1]
+    # P - K S K^T (= P - Pxz K^T), symmetrised
+    for a in range(n):
+        for b in range(a, n):
+            v = P[a, b] - 0.5 * (pxz[a, 0] * K[b, 0] + pxz[a, 1] * K[b, 1]
+                                 + pxz[b, 0] * K[a, 0] + pxz[b, 1] * K[a, 1])
+            P_out[a, b] = v
+            P_out[b, a] = v
 
 
 def radau_step(state, tau_a, tau_b, h, tissue_log, gripper: GripperParams | None = None, *,
@@ -412,7 +602,7 @@ def radau_step(state, tau_a, tau_b, h, tissue_log, gripper: GripperParams | None
     x = np.concatenate([np.asarray(state, float).ravel(), np.asarray(tissue_log, float).ravel()])
     x_out = np.empty(N_X)
     f_out = np.empty((N_X, N_X))
-    ok = _step(x, torque_poly(None, tau_a, tau_b), float(h), int(substeps), gp,
+    ok = _step_one(x, torque_poly(None, tau_a, tau_b), float(h), int(substeps), gp,
                np.asarray(scale, float), bool(jacobian), x_out, f_out)
     if not ok:
         raise RuntimeError("radau_step: the Newton iteration of the implicit step did not converge")
@@ -493,7 +683,7 @@ class _Model:
         """(x_new, F): the scaled augmented state after ``h`` s and the step's Jacobian."""
         x_out = np.empty(N_X)
         f_out = np.empty((N_X, N_X))
-        if not _step(x, tp, h, self.substeps, self.gp, self.scale, True, x_out, f_out):
+        if not _step_one(x, tp, h, self.substeps, self.gp, self.scale, True, x_out, f_out):
             raise _diverged(x, self.scale)
         return x_out, f_out
 
@@ -505,6 +695,20 @@ class _Model:
         return out
 
 
+@_jit
+def _torque_poly(tau_m, tau_a, tau_b, r):
+    """Coefficients (3, 2) of tau(s) = p0 + p1 s + p2 s^2 over one interval, s in [0, 1]: linear
+    from tau_a to tau_b if ``r`` is NaN, else the parabola through tau_m, ``r`` intervals before."""
+    out = np.empty((3, 2))
+    for j in range(2):
+        dp = tau_b[j] - tau_a[j]
+        p2 = 0.0 if math.isnan(r) else (tau_m[j] - tau_a[j] + r * dp) / (r * (1.0 + r))
+        out[0, j] = tau_a[j]
+        out[1, j] = dp - p2
+        out[2, j] = p2
+    return out
+
+
 def torque_poly(before, tau_a, tau_b) -> np.ndarray:
     """Torque polynomial over one interval, ``tau(s) = p0 + p1 s + p2 s^2`` for s in [0, 1].
 
@@ -513,12 +717,10 @@ def torque_poly(before, tau_a, tau_b) -> np.ndarray:
     Returns the (3, 2) coefficients (rows p0, p1, p2; columns tau2, tau4), N m.
     """
     ta = np.asarray(tau_a, float)
-    dp = np.asarray(tau_b, float) - ta
+    tb = np.asarray(tau_b, float)
     if before is None:
-        return np.stack([ta, dp, np.zeros(2)])
-    tau_m, r = before
-    p2 = (np.asarray(tau_m, float) - ta + r * dp) / (r * (1.0 + r))
-    return np.stack([ta, dp - p2, p2])
+        return _torque_poly(ta, ta, tb, math.nan)
+    return _torque_poly(np.asarray(before[0], float), ta, tb, float(before[1]))
 
 
 def _diverged(x, scale) -> RuntimeError:
@@ -532,14 +734,6 @@ def _diverged(x, scale) -> RuntimeError:
 def _hx(x):
     """Measurement: the two (scaled) angles."""
     return x[:2]
-
-
-_H = np.zeros((2, N_X))
-_H[0, 0] = _H[1, 1] = 1.0
-
-
-def _h_jacobian(x):
-    return _H
 
 
 def _fx_single(x, dt, model=None, tp=None):
@@ -561,51 +755,75 @@ class _GripperEKF(ExtendedKalmanFilter):
         self.x = x_new.reshape(N_X, 1)
         self.Q = self.model.Q(h)
 
-
-def _robust_sqrt(a):
-    """Upper factor U with U^T U = a: Cholesky, or a clipped eigen-factor when a is numerically
-    semi-definite (noise-free data make the covariance nearly singular: some state combinations
-    become known to ~1e-8 of their neighbours' spread)."""
-    try:
-        return np.linalg.cholesky(a).T
-    except np.linalg.LinAlgError:
-        lam, vec = np.linalg.eigh(0.5 * (a + a.T))
-        return np.sqrt(np.maximum(lam, 0.0))[:, None] * vec.T
-
-
-class _FastMerwePoints(MerweScaledSigmaPoints):
-    """Merwe points with the same formula as filterpy's, vectorised (filterpy builds them in a
-    Python loop: ~40 us a call, twice per sample)."""
-
-    def sigma_points(self, x, P):
-        n = self.n
-        lam = self.alpha ** 2 * (n + self.kappa) - n
-        U = self.sqrt((lam + n) * P)
-        x = np.asarray(x, float).ravel()
-        return np.concatenate([x[None, :], x + U, x - U])
+    def update_trust(self, z, max_log_step):
+        """filterpy's ``update`` for H = [I 0], R = I, with the trust region of
+        :func:`_ekf_update` on the parameter gain, in one compiled call (filterpy's generic update
+        costs ~40 us of numpy calls a sample)."""
+        x = np.empty(N_X)
+        P = np.empty((N_X, N_X))
+        K = np.empty((N_X, 2))
+        _ekf_update(self.x[:, 0], self.P, z, max_log_step, x, P, K)
+        self.y = (z - self.x[:2, 0]).reshape(2, 1)
+        self.K = K
+        self.S = self.P[:2, :2] + self.R
+        self.SI = np.linalg.inv(self.S)
+        self.x = x.reshape(N_X, 1)
+        self.P = P
+        self.z = z.reshape(2, 1).copy()
+        self.x_post = self.x.copy()
+        self.P_post = self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
 class _GripperUKF(UnscentedKalmanFilter):
-    """filterpy's UKF with two loops over sigma points replaced by array code (why: at 10 kHz the
-    Python loops alone cost more than the 100 us a sample allows)."""
+    """filterpy's UKF, with ``predict`` and ``update`` each done in one compiled call.
+
+    Why: filterpy's generic UKF costs ~350 us a sample on this 6-state, 2-measurement problem
+    even with a free fx (profiled: its Python loops over the 13 sigma points in
+    ``sigma_points``, ``compute_process_sigmas`` and ``cross_variance``, plus ~20 small numpy
+    calls), 3.5 times the 100 us a sample that 10 kHz allows. The overrides compute the same
+    quantities by the same formulas (Merwe points from the Cholesky factor, unscented transform
+    with Q, K = Pxz S^-1, P - K S K^T) and set the same attributes, so the object still works
+    with the rest of filterpy (e.g. ``rts_smoother``). The generic ``fx``/``hx`` are kept for it.
+    """
 
     def __init__(self, model: _Model, points: MerweScaledSigmaPoints, dt: float):
         super().__init__(dim_x=N_X, dim_z=2, dt=dt, hx=_hx, fx=_fx_single, points=points)
         self.model = model
+        self._spread = points.alpha ** 2 * (N_X + points.kappa)  # lambda + n
 
-    def compute_process_sigmas(self, dt, fx=None, **fx_args):
-        # all sigma points through the compiled step in one call; Q for this step length
-        sigmas = self.points_fn.sigma_points(self.x, self.P)
-        self.sigmas_f = self.model.step_many(sigmas, fx_args["tp"], dt)
-        self.Q = self.model.Q(dt)
+    def prime(self):
+        """Sigma points of the current (x, P), for an update before any predict."""
+        _merwe_sigmas(self.x, self.P, self._spread, self.sigmas_f)
 
-    def cross_variance(self, x, z, sigmas_f, sigmas_h):
-        return (sigmas_f - x).T @ (self.Wc[:, None] * (sigmas_h - z))
+    def predict(self, dt=None, UT=None, fx=None, **fx_args):
+        dt = self._dt if dt is None else dt
+        m = self.model
+        self.Q = m.Q(dt)
+        x = np.empty(N_X)
+        P = np.empty((N_X, N_X))
+        if not _ukf_predict(self.x, self.P, self.Q, self.Wm, self.Wc, self._spread, fx_args["tp"], dt,
+                            m.substeps, m.gp, m.scale, self.sigmas_f, x, P):
+            raise _diverged(self.x, m.scale)
+        self.x, self.P = x, P
+        self.x_prior = x.copy()
+        self.P_prior = P.copy()
 
     def update(self, z, R=None, UT=None, hx=None, **hx_args):
-        super().update(z, R, UT, hx, **hx_args)
-        # P - K S K^T is not exactly symmetric in floating point; keep it so for the Cholesky
-        self.P = 0.5 * (self.P + self.P.T)
+        x = np.empty(N_X)
+        P = np.empty((N_X, N_X))
+        K = np.empty((N_X, 2))
+        y = np.empty(2)
+        S = np.empty((2, 2))
+        SI = np.empty((2, 2))
+        _ukf_update(self.x, self.P, self.sigmas_f, self.Wm, self.Wc, z, x, P, K, y, S, SI)
+        self.sigmas_h = self.sigmas_f[:, :2].copy()
+        self.K, self.y, self.S, self.SI = K, y, S, SI
+        self.x, self.P = x, P
+        self.z = np.array(z, float)
+        self.x_post = x.copy()
+        self.P_post = P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -688,6 +906,7 @@ class _Augmented(Estimator):
         self._t_prev = math.nan
         self._tau_prev = np.zeros(2)
         self._tau_prev2 = None
+        self._quadratic = s["torque_interp"] == "quadratic"
         self._h_prev = math.nan
         self._residual = np.full(2, math.nan)
 
@@ -713,8 +932,9 @@ class _Augmented(Estimator):
             if not h > 0.0:
                 raise EstimatorError(f"{name}.update: sample times must increase, got t = {t!r} after "
                                      f"{self._t_prev!r} s")
-            quad = self._settings["torque_interp"] == "quadratic" and self._tau_prev2 is not None
-            tp = torque_poly((self._tau_prev2, self._h_prev / h) if quad else None, self._tau_prev, tau)
+            quad = self._quadratic and self._tau_prev2 is not None
+            tp = _torque_poly(self._tau_prev2 if quad else tau, self._tau_prev, tau,
+                              self._h_prev / h if quad else math.nan)
             self._predict(tp, h)
             self._correct(z)
             self._tau_prev2, self._h_prev = self._tau_prev, h
@@ -773,7 +993,19 @@ class AugmentedEKF(_Augmented):
 
     ``filterpy.kalman.ExtendedKalmanFilter`` with the compiled Radau IIA step as the prediction and
     its exact Jacobian as F; measurements are theta2, theta4, torques are known inputs.
-    """ + _COMMON_DOC
+    """ + _COMMON_DOC + """    max_log_step : float or None
+        Trust region of one update in log c and log k (dimensionless). Default 0.5. An update
+        that would move either by more is made with the angle noise variance inflated just
+        enough to stay within it (a Levenberg-style damping): far from the truth the step's
+        linearisation in log c is only valid over a fraction of a decade, and the plain EKF
+        jumps by many decades on the first samples and diverges. None disables it.
+    """
+
+    def __init__(self, *, max_log_step=0.5, **settings) -> None:
+        if max_log_step is not None:
+            max_log_step = _number("AugmentedEKF.max_log_step", max_log_step, positive=True)
+        super().__init__(**settings)
+        self._settings.update(max_log_step=max_log_step)
 
     def _build(self, model, x0, p0):
         f = _GripperEKF(model)
@@ -787,7 +1019,8 @@ class AugmentedEKF(_Augmented):
         self._filter.predict(u=(tp, h))
 
     def _correct(self, z):
-        self._filter.update(z.reshape(2, 1), _h_jacobian, _hx)
+        r = self._settings["max_log_step"]
+        self._filter.update_trust(z, math.inf if r is None else r)
 
 
 @register("ukf")
@@ -818,13 +1051,13 @@ class AugmentedUKF(_Augmented):
 
     def _build(self, model, x0, p0):
         s = self._settings
-        points = _FastMerwePoints(N_X, s["alpha"], s["beta"], s["kappa"], sqrt_method=_robust_sqrt)
+        points = MerweScaledSigmaPoints(N_X, s["alpha"], s["beta"], s["kappa"])
         f = _GripperUKF(model, points, self._dt)
         f.x = x0.copy()
         f.P = p0
         f.R = np.eye(2)
         f.Q = model.Q(self._dt)
-        f.sigmas_f = points.sigma_points(f.x, f.P)  # update() before any predict() needs them
+        f.prime()  # the first update() comes before any predict()
         return f
 
     def _predict(self, tp, h):
