@@ -208,8 +208,8 @@ def _lu_solve(lu, piv, b):
 
 @_jit
 def _torque(tp, s, j):
-    """Torque of channel ``j`` at fraction ``s`` of the sample interval: tp[0] + tp[1] s + tp[2] s^2."""
-    return tp[0, j] + s * (tp[1, j] + s * tp[2, j])
+    """Torque of channel ``j`` at fraction ``s`` of the sample interval, sum_i tp[i, j] s^i."""
+    return tp[0, j] + s * (tp[1, j] + s * (tp[2, j] + s * tp[3, j]))
 
 
 @_jit
@@ -236,7 +236,7 @@ def _newton_matrices(ys, tp, s0, h, c, k, gp, sc, mr, pr, mc, pc):
 def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out, mr, pr, mc, pc):
     """One Radau IIA step of length ``h`` s from ``ys``, over the interval fractions s0..s0 + ds.
 
-    ``tp`` (3, 2) holds the torque polynomial in the interval fraction (see :func:`_torque`);
+    ``tp`` (4, 2) holds the torque polynomial in the interval fraction (see :func:`_torque`);
     (mr, pr, mc, pc) are the Newton matrices of :func:`_newton_matrices` (for this or a nearby
     state: they only set the convergence rate, not the result).
     Writes the new scaled state into ``ys_out`` and, if ``want_jac``, the exact derivative of the
@@ -334,7 +334,7 @@ def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out, mr, pr, m
 def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, mr, pr, mc, pc, shared):
     """Propagate the scaled augmented state ``x`` (6,) over ``h`` s in ``nsub`` Radau steps.
 
-    ``tp`` (3, 2): torque polynomial over the interval (see :func:`_torque`). ``f_out`` (6, 6)
+    ``tp`` (4, 2): torque polynomial over the interval (see :func:`_torque`). ``f_out`` (6, 6)
     receives the transition Jacobian if ``want_jac``. If ``shared``, (mr, pr, mc, pc) hold Newton
     matrices from a nearby state for the first substep (recomputed if they fail to converge).
     Returns False on failure.
@@ -602,7 +602,7 @@ def radau_step(state, tau_a, tau_b, h, tissue_log, gripper: GripperParams | None
     x = np.concatenate([np.asarray(state, float).ravel(), np.asarray(tissue_log, float).ravel()])
     x_out = np.empty(N_X)
     f_out = np.empty((N_X, N_X))
-    ok = _step_one(x, torque_poly(None, tau_a, tau_b), float(h), int(substeps), gp,
+    ok = _step_one(x, _linear_torque(tau_a, tau_b), float(h), int(substeps), gp,
                np.asarray(scale, float), bool(jacobian), x_out, f_out)
     if not ok:
         raise RuntimeError("radau_step: the Newton iteration of the implicit step did not converge")
@@ -696,31 +696,41 @@ class _Model:
 
 
 @_jit
-def _torque_poly(tau_m, tau_a, tau_b, r):
-    """Coefficients (3, 2) of tau(s) = p0 + p1 s + p2 s^2 over one interval, s in [0, 1]: linear
-    from tau_a to tau_b if ``r`` is NaN, else the parabola through tau_m, ``r`` intervals before."""
-    out = np.empty((3, 2))
+def _torque_poly(order, tau_mm, tau_m, tau_a, tau_b, r1, r2):
+    """Coefficients (4, 2) of the torque over one interval, tau(s) = sum_i p_i s^i, s in [0, 1].
+
+    The interpolating polynomial through tau_a (s = 0), tau_b (s = 1) and, for ``order`` 2 and
+    3, the earlier samples tau_m (s = -r1) and tau_mm (s = -r1 - r2, uniform spacing only: the
+    cubic drops to the parabola otherwise). Between samples the filters only know the torque
+    through these; at 200 Hz and 10 kHz the linear rule's error (~2e-3 of the amplitude) biases
+    k by ~1 %, the parabola's by ~2e-4, the cubic's by less.
+    """
+    out = np.zeros((4, 2))
+    if order == 3 and not (abs(r1 - 1.0) < 1e-6 and abs(r2 - 1.0) < 1e-6):
+        order = 2
     for j in range(2):
-        dp = tau_b[j] - tau_a[j]
-        p2 = 0.0 if math.isnan(r) else (tau_m[j] - tau_a[j] + r * dp) / (r * (1.0 + r))
-        out[0, j] = tau_a[j]
-        out[1, j] = dp - p2
-        out[2, j] = p2
+        f0, f1 = tau_a[j], tau_b[j]
+        out[0, j] = f0
+        if order == 1:
+            out[1, j] = f1 - f0
+        elif order == 2:
+            dp = f1 - f0
+            p2 = (tau_m[j] - f0 + r1 * dp) / (r1 * (1.0 + r1))
+            out[1, j] = dp - p2
+            out[2, j] = p2
+        else:
+            fm, fmm = tau_m[j], tau_mm[j]
+            b = 0.5 * (f1 + fm - 2.0 * f0)
+            c = (f0 - fmm + 4.0 * b - (f1 - fm)) / 6.0
+            out[1, j] = 0.5 * (f1 - fm) - c
+            out[2, j] = b
+            out[3, j] = c
     return out
 
 
-def torque_poly(before, tau_a, tau_b) -> np.ndarray:
-    """Torque polynomial over one interval, ``tau(s) = p0 + p1 s + p2 s^2`` for s in [0, 1].
-
-    Linear from ``tau_a`` (start) to ``tau_b`` (end) when ``before`` is None, else the parabola that
-    also passes through ``before = (tau_prev, r)``: the sample ``r`` intervals before the start.
-    Returns the (3, 2) coefficients (rows p0, p1, p2; columns tau2, tau4), N m.
-    """
+def _linear_torque(tau_a, tau_b) -> np.ndarray:
     ta = np.asarray(tau_a, float)
-    tb = np.asarray(tau_b, float)
-    if before is None:
-        return _torque_poly(ta, ta, tb, math.nan)
-    return _torque_poly(np.asarray(before[0], float), ta, tb, float(before[1]))
+    return _torque_poly(1, ta, ta, ta, np.asarray(tau_b, float), 1.0, 1.0)
 
 
 def _diverged(x, scale) -> RuntimeError:
@@ -854,7 +864,15 @@ _COMMON_DOC = """
         Prior std of the jaw rates around 0 (jaws at rest), rad/s. Default 1.0.
     substeps : int
         Radau steps per sample interval. Default 1 (order 5, L-stable: enough at 10 kHz).
+    torque_interp : {'cubic', 'quadratic', 'linear'}
+        How the torque is taken between samples (only samples are known): the interpolating
+        polynomial through the two samples around the interval and, for 'quadratic'/'cubic', the
+        one/two before. Default 'cubic': the interpolation error is a model error that biases
+        the estimate (see ``_torque_poly``); use 'linear' for torques that jump (PRBS, steps).
 """
+
+
+_INTERP = {"linear": 1, "quadratic": 2, "cubic": 3}
 
 
 class _Augmented(Estimator):
@@ -863,7 +881,7 @@ class _Augmented(Estimator):
     uses_regressors = False
 
     def __init__(self, *, w0=(1e-6, 1e-4), log_std0=4.0, sigma_theta=1e-7, torque_noise=1e-15,
-                 param_walk=0.0, rate_std0=1.0, substeps: int = 1, torque_interp: str = "quadratic") -> None:
+                 param_walk=0.0, rate_std0=1.0, substeps: int = 1, torque_interp: str = "cubic") -> None:
         owner = type(self).__name__
         try:
             w = tuple(w0)
@@ -882,8 +900,9 @@ class _Augmented(Estimator):
         if (isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer))
                 or not 1 <= substeps <= 1000):
             raise EstimatorError(f"{owner}.substeps must be an integer in 1..1000, got {substeps!r}")
-        if torque_interp not in ("linear", "quadratic"):
-            raise EstimatorError(f"{owner}.torque_interp must be 'linear' or 'quadratic', got {torque_interp!r}")
+        if torque_interp not in _INTERP:
+            raise EstimatorError(f"{owner}.torque_interp must be one of {', '.join(map(repr, _INTERP))}, "
+                                 f"got {torque_interp!r}")
         self._settings = {"w0": w, "log_std0": s_log, "sigma_theta": s_sig, "torque_noise": s_tn,
                           "param_walk": s_pw, "rate_std0": rate_std0, "substeps": int(substeps),
                           "torque_interp": torque_interp}
@@ -905,9 +924,9 @@ class _Augmented(Estimator):
         self._filter = self._build(model, x0, p0)
         self._t_prev = math.nan
         self._tau_prev = np.zeros(2)
-        self._tau_prev2 = None
-        self._quadratic = s["torque_interp"] == "quadratic"
-        self._h_prev = math.nan
+        self._tau_hist = ()  # up to two torques before the previous one, oldest first
+        self._h_hist = ()
+        self._order = _INTERP[s["torque_interp"]]
         self._residual = np.full(2, math.nan)
 
     def _build(self, model: _Model, x0: np.ndarray, p0: np.ndarray):
@@ -932,12 +951,17 @@ class _Augmented(Estimator):
             if not h > 0.0:
                 raise EstimatorError(f"{name}.update: sample times must increase, got t = {t!r} after "
                                      f"{self._t_prev!r} s")
-            quad = self._quadratic and self._tau_prev2 is not None
-            tp = _torque_poly(self._tau_prev2 if quad else tau, self._tau_prev, tau,
-                              self._h_prev / h if quad else math.nan)
-            self._predict(tp, h)
+            order = min(self._order, len(self._tau_hist) + 1)
+            hist = self._tau_hist
+            tau_m = hist[-1] if hist else tau
+            tau_mm = hist[0] if len(hist) == 2 else tau
+            hh = self._h_hist
+            r1 = hh[-1] / h if hh else 1.0
+            r2 = hh[0] / h if len(hh) == 2 else 1.0
+            self._predict(_torque_poly(order, tau_mm, tau_m, self._tau_prev, tau, r1, r2), h)
             self._correct(z)
-            self._tau_prev2, self._h_prev = self._tau_prev, h
+            self._tau_hist = (*hist[-1:], self._tau_prev)
+            self._h_hist = (*hh[-1:], h)
         self._residual = self._innovation() * self._model.scale[:2]
         self._t_prev = t
         self._tau_prev = tau
