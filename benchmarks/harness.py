@@ -43,7 +43,7 @@ __all__ = ["bench_command", "run_grid", "resolve_estimators", "plan", "run_job",
            "BenchError", "SCHEMA_VERSION"]
 
 #: Bumped whenever the content of a part changes, so stale parts are not reused.
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 #: What an angles-only estimator is given (a sensor reading); exact-state adds the derivatives.
 ANGLE_COLUMNS = ("t", "theta2", "theta4", "tau2", "tau4")
 STATE_COLUMNS = ANGLE_COLUMNS + ("theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot")
@@ -270,11 +270,14 @@ def _one_run(part: Part, grid: Grid, data: pd.DataFrame, truth: pd.DataFrame, be
             told[part.spec.angle_noise_setting] = tuple(float(v) for v in angle_sigma)
         if told:
             est = part.estimator(**{**part.spec.kwargs, **told})
+        bound = metrics.regression_crlb(reg.phi, reg.residual, metrics.effective_window(_lam(est)),
+                                        noise_var=reg.noise_var)
+        # the bound is known even if the estimator fails below
+        row.update(metrics.bound_metrics(bound[0], float(truth["c_true"].iloc[-1]), float(truth["k_true"].iloc[-1]),
+                                         grid.identifiability_threshold))
         t0 = time.perf_counter()
         hist = run(est, data, believed, differentiator=diff)
         wall = time.perf_counter() - t0
-        bound = metrics.regression_crlb(reg.phi, reg.residual, metrics.effective_window(_lam(est)),
-                                        noise_var=reg.noise_var)
         row.update(metrics.run_metrics(hist, truth, bands=grid.bands, crlb=bound[0], crlb_window=bound[2],
                                        identifiability_threshold=grid.identifiability_threshold,
                                        with_nees=part.spec.nees))

@@ -38,6 +38,7 @@ __all__ = [
     "long_run_variance",
     "regression_crlb",
     "identifiable",
+    "bound_metrics",
     "band_label",
     "run_metrics",
     "convergence_curve",
@@ -303,16 +304,26 @@ def run_metrics(history: pd.DataFrame, truth: pd.DataFrame, *, bands=(0.05, 0.01
                            history["k_std"] ** 2, history["cov_ck"], late)
     else:
         out["nees"] = math.nan
+    out.update(bound_metrics(crlb, float(true["c"][-1]), float(true["k"][-1]), identifiability_threshold))
+    for p in ("c", "k"):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out[f"{p}_efficiency"] = float(np.float64(out[f"{p}_rmse"]) / np.float64(out[f"crlb_{p}_std"]))
+    out["crlb_window"] = crlb_window
+    return out
+
+
+def bound_metrics(crlb, c_true: float, k_true: float, identifiability_threshold: float = 0.1) -> dict:
+    """``crlb_<p>_std`` (SI), ``crlb_<p>_rel`` and ``identifiable_<p>`` for p = c, k.
+
+    ``crlb`` is the (2, 2) bound of (c, k) or None (then NaN and not identifiable).
+    """
     bound = np.full((2, 2), math.nan) if crlb is None else np.asarray(crlb, float)
-    for i, p in enumerate(("c", "k")):
+    out: dict = {}
+    for i, (p, ref) in enumerate((("c", abs(c_true)), ("k", abs(k_true)))):
         std = float(np.sqrt(bound[i, i])) if bound[i, i] >= 0 else math.nan
-        ref = abs(float(true[p][-1]))
         out[f"crlb_{p}_std"] = std
         out[f"crlb_{p}_rel"] = std / ref
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out[f"{p}_efficiency"] = float(np.float64(out[f"{p}_rmse"]) / np.float64(std))
         out[f"identifiable_{p}"] = identifiable(std, ref, identifiability_threshold)
-    out["crlb_window"] = crlb_window
     return out
 
 
