@@ -23,6 +23,17 @@ The stages are solved by simplified Newton; the EKF's transition Jacobian is the
 of the converged discrete step (implicit function theorem on the collocation equations), with the
 continuous-time Jacobians obtained by complex-step differentiation of the model's own compiled
 kernel :func:`microgrip.dynamics.accelerations_core` (no re-derived dynamics).
+
+Between samples only the sampled torques are known; the step uses the cubic through the last
+four (``torque_interp``): the linear rule's error is a model error that biased k by ~1 % on a
+200 Hz multisine. The EKF limits each update's move in (log c, log k) to a trust region
+(``max_log_step``): far from the truth its linearisation in log c holds over a fraction of a
+decade only, and the plain update jumps by decades and diverges on the first samples.
+
+filterpy: the EKF's ``predict_x`` (filterpy's override point) runs the compiled step and sets F
+and Q; filterpy's ``predict`` propagates P. The update and the UKF's predict/update are compiled
+replicas of filterpy's formulas, set on the filterpy objects' own attributes: filterpy's generic
+code costs 60 us (EKF) and 350 us (UKF) a sample here, against a budget of 100 us at 10 kHz.
 """
 
 from __future__ import annotations
@@ -420,7 +431,7 @@ def _step_many(xs, tp, h, nsub, gp, sc, out):
 
 
 @_jit
-def _ekf_update(x, P, z, r, x_out, P_out, K):
+def _ekf_update(x, P, z, r, x_out, P_out, K, SI):
     """Kalman update of scaled prior (x, P) by the scaled angles z (H = [I 0], R = I).
 
     The parameter rows of the optimal gain are scaled down when they would move log c or log k
@@ -430,6 +441,7 @@ def _ekf_update(x, P, z, r, x_out, P_out, K):
     a, b, d = P[0, 0] + 1.0, P[0, 1], P[1, 1] + 1.0
     det = a * d - b * b
     si00, si01, si11 = d / det, -b / det, a / det
+    SI[0, 0], SI[0, 1], SI[1, 0], SI[1, 1] = si00, si01, si01, si11
     y0, y1 = z[0] - x[0], z[1] - x[1]
     for i in range(N_X):
         K[i, 0] = P[i, 0] * si00 + P[i, 1] * si01
@@ -638,8 +650,13 @@ def _pair(name: str, value, what: str, *, positive: bool = False, nonneg: bool =
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float).ravel()
-    if arr.shape != (n,) or not np.isfinite(arr).all():
+    """A fresh float array of ``n`` finite numbers (the caller's array is never kept)."""
+    try:
+        arr = np.array(value, dtype=float).ravel()
+    except (TypeError, ValueError):
+        arr = None
+    # math.isfinite per element: cheaper than numpy's reduction for n = 2, once per sample
+    if arr is None or arr.shape != (n,) or not all(math.isfinite(v) for v in arr.tolist()):
         raise EstimatorError(f"{name} must hold {n} finite numbers, got {value!r}")
     return arr
 
@@ -666,7 +683,7 @@ class _Model:
 
     def Q(self, h: float) -> np.ndarray:
         """Discrete process noise (6, 6) for a step of ``h`` s, in scaled units."""
-        if abs(h - self._q_h) > 1e-9 * h:
+        if not abs(h - self._q_h) <= 1e-9 * h:  # (also true while _q_h is NaN)
             q = np.zeros((N_X, N_X))
             sc = self.scale
             for j in range(2):
@@ -772,11 +789,12 @@ class _GripperEKF(ExtendedKalmanFilter):
         x = np.empty(N_X)
         P = np.empty((N_X, N_X))
         K = np.empty((N_X, 2))
-        _ekf_update(self.x[:, 0], self.P, z, max_log_step, x, P, K)
+        SI = np.empty((2, 2))
+        _ekf_update(self.x[:, 0], self.P, z, max_log_step, x, P, K, SI)
         self.y = (z - self.x[:2, 0]).reshape(2, 1)
         self.K = K
         self.S = self.P[:2, :2] + self.R
-        self.SI = np.linalg.inv(self.S)
+        self.SI = SI
         self.x = x.reshape(N_X, 1)
         self.P = P
         self.z = z.reshape(2, 1).copy()

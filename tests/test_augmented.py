@@ -222,3 +222,14 @@ def test_pickle_mid_run_continues_identically(cls, clean):
     assert c.settings == a.settings
     with pytest.raises(EstimatorError, match="reset"):
         c.estimate  # noqa: B018
+
+
+@pytest.mark.parametrize("cls", [AugmentedEKF, AugmentedUKF])
+def test_process_noise_is_applied(cls, clean):
+    # the random walk on (log c, log k) keeps the parameter covariance from collapsing
+    still = feed(cls(), clean, n=400).log_covariance
+    walk = feed(cls(param_walk=(0.5, 0.5)), clean, n=400).log_covariance
+    assert np.all(np.diag(walk) > 1.5 * np.diag(still))
+    # unmodelled torque on the jaws loosens the fit of the angles: larger parameter uncertainty
+    loose = feed(cls(torque_noise=1e-12), clean, n=400).log_covariance
+    assert np.all(np.diag(loose) > 1.5 * np.diag(still))
