@@ -102,10 +102,11 @@ class Signal:
         return np.empty(0)
 
     def __call__(self, t) -> np.ndarray:
+        from ._compiled import evaluate_many  # compiled: a Python loop costs ~4 us a sample
+
         kind, p = self.spec()
         t_arr = np.asarray(t, dtype=float)
-        out = np.array([evaluate_core(kind, p, ti) for ti in t_arr.ravel()], dtype=float)
-        return out.reshape(t_arr.shape)
+        return evaluate_many(kind, p, np.ascontiguousarray(t_arr.ravel())).reshape(t_arr.shape)
 
 
 @dataclass(frozen=True)
