@@ -143,24 +143,12 @@ def _settings_from(args) -> dict:
 
 
 def read_measurements(path: str | Path) -> pd.DataFrame:
-    """Read a measurement CSV and check the columns every estimator needs."""
-    from .regressors import MEASURED_COLUMNS as REQUIRED_COLUMNS
+    """Read a measurement CSV and check the columns every estimator needs (values are checked by
+    the runner: NaN, time axis)."""
+    from .regressors import MEASURED_COLUMNS
+    from .tables import read_csv
 
-    path = Path(path)
-    if not path.is_file():
-        raise UsageError(f"{path}: no such file")
-    try:
-        df = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise UsageError(f"{path}: not a readable CSV file ({str(exc).splitlines()[0]})") from None
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
-    if missing:
-        raise UsageError(f"{path}: missing column(s) {', '.join(missing)}; "
-                         f"a measurement file needs {', '.join(REQUIRED_COLUMNS)}")
-    for c in df.columns:
-        if df[c].dtype == object and c in REQUIRED_COLUMNS:
-            raise UsageError(f"{path}: column {c} holds non-numeric values")
-    return df
+    return read_csv(path, MEASURED_COLUMNS, "a measurement file", UsageError)
 
 
 def _cmd_estimate(args) -> int:

@@ -348,16 +348,9 @@ def read_torque_csv(path: str | Path) -> tuple[Replay, Replay]:
     SignalError
         If the file is missing, not CSV, lacks a column, holds NaN or a non-increasing time axis.
     """
-    path = Path(path)
-    if not path.is_file():
-        raise SignalError(f"{path}: no such file")
-    try:
-        df = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise SignalError(f"{path}: not a readable CSV file ({str(exc).splitlines()[0]})") from None
-    missing = [c for c in ("t", "tau2", "tau4") if c not in df.columns]
-    if missing:
-        raise SignalError(f"{path}: missing column(s) {', '.join(missing)}; a torque file needs t, tau2, tau4")
+    from .tables import read_csv
+
+    df = read_csv(path, ("t", "tau2", "tau4"), "a torque file", SignalError)
     cols = {}
     for c in ("t", "tau2", "tau4"):
         col = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
