@@ -50,6 +50,7 @@ from microgrip import kinematics as _kinematics
 from microgrip.params import GripperParams
 
 from .base import Context, Estimator, EstimatorError, Sample, register
+from .rls import _check_w0
 
 __all__ = ["AugmentedEKF", "AugmentedUKF", "radau_step", "STATE_NAMES"]
 
@@ -901,13 +902,7 @@ class _Augmented(Estimator):
     def __init__(self, *, w0=(1e-6, 1e-4), log_std0=4.0, sigma_theta=1e-7, torque_noise=1e-15,
                  param_walk=0.0, rate_std0=1.0, substeps: int = 1, torque_interp: str = "cubic") -> None:
         owner = type(self).__name__
-        try:
-            w = tuple(w0)
-        except TypeError:
-            raise EstimatorError(f"{owner}.w0 must be a pair (c0 N s/m, k0 N/m), got {w0!r}") from None
-        if len(w) != 2:
-            raise EstimatorError(f"{owner}.w0 must be a pair (c0 N s/m, k0 N/m), got {w0!r}")
-        w = tuple(_number(f"{owner}.w0", v, positive=True) for v in w)
+        w = tuple(_number(f"{owner}.w0", v, positive=True) for v in _check_w0(owner, w0))
         s_log, self._log_std0 = _pair(f"{owner}.log_std0", log_std0, "log c, log k", positive=True)
         s_sig, self._sigma = _pair(f"{owner}.sigma_theta", sigma_theta, "rad, jaw 2 and jaw 4", positive=True)
         s_tn, self._torque_noise = _pair(f"{owner}.torque_noise", torque_noise, "N m, jaw 2 and jaw 4",
