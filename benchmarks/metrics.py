@@ -124,7 +124,8 @@ def error_stats(estimate, true, mask) -> tuple[float, float, float]:
     e = np.asarray(estimate, float)[mask] - np.asarray(true, float)[mask]
     if e.size == 0:
         return math.nan, math.nan, math.nan
-    return float(np.sqrt(np.mean(e * e))), float(np.mean(e)), float(np.max(np.abs(e)))
+    with np.errstate(over="ignore"):  # a diverged estimate's RMSE is inf, and says so
+        return float(np.sqrt(np.mean(e * e))), float(np.mean(e)), float(np.max(np.abs(e)))
 
 
 def nees(err_c, err_k, var_c, var_k, cov_ck, mask) -> float:
@@ -341,7 +342,10 @@ def convergence_curve(history: pd.DataFrame, truth: pd.DataFrame, points: int = 
 
 def _iqr(x: pd.Series) -> float:
     x = x.dropna()
-    return float(x.quantile(0.75) - x.quantile(0.25)) if len(x) else math.nan
+    if not len(x):
+        return math.nan
+    with np.errstate(invalid="ignore"):  # inf - inf (a diverged run) is an undefined spread: NaN
+        return float(x.quantile(0.75) - x.quantile(0.25))
 
 
 def summarise(runs: pd.DataFrame, bands=(0.05, 0.01)) -> pd.DataFrame:

@@ -1009,7 +1009,8 @@ class _Augmented(Estimator):
     def covariance(self) -> np.ndarray:
         """2x2 covariance of (c, k) in SI units, ``diag(c, k) log_covariance diag(c, k)`` (delta method)."""
         w = self.estimate
-        return self.log_covariance * np.outer(w, w)
+        with np.errstate(over="ignore"):  # a diverged estimate has an infinite covariance, and says so
+            return self.log_covariance * np.outer(w, w)
 
     @property
     def residual(self) -> np.ndarray:
