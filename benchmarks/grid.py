@@ -342,14 +342,9 @@ QUICK_TUNING: tuple[EstimatorSpec, ...] = tuple(
 
 #: The paper profile's budget (10 s at 10 kHz = 1e5 samples a run): ``kf`` and ``static`` are fed
 #: every 10th sample (1 kHz), ``ekf``/``ukf`` every 5th (2 kHz), on the first seed.
-PAPER_TUNING: tuple[EstimatorSpec, ...] = (
-    EstimatorSpec("rls"),
-    EstimatorSpec("rls", label="rls-0.9995", settings=(("lam", 0.9995),)),
-    EstimatorSpec("kf", decimate=10, max_seeds=1, nees=True, noise_setting="r"),
-    EstimatorSpec("static", decimate=10, max_seeds=1),
-    EstimatorSpec("ekf", decimate=5, max_seeds=1, nees=True, angle_noise_setting="sigma_theta"),
-    EstimatorSpec("ukf", decimate=5, max_seeds=1, nees=True, angle_noise_setting="sigma_theta"),
-)
+_PAPER_DECIMATE = {"kf": 10, "static": 10, "ekf": 5, "ukf": 5}
+PAPER_TUNING: tuple[EstimatorSpec, ...] = tuple(
+    replace(e, decimate=_PAPER_DECIMATE.get(e.name, 1), max_random=None) for e in TUNING)
 
 
 @dataclass(frozen=True)

@@ -3,27 +3,20 @@
 import math
 
 import numpy as np
-import pandas as pd
 import pytest
+from conftest import motion_then_rest
 
 from estimators import Context, EstimatorError
 from estimators.baselines import StaticStiffness
 from estimators.runner import run
-from microgrip.controller import OpenLoop
 from microgrip.params import GripperParams, Tissue
-from microgrip.signals import Constant, Multisine
-from microgrip.simulate import simulate
 
 TISSUE = Tissue(3e-5, 8e-4)
 
 
 @pytest.fixture(scope="module")
 def moving_then_rest():
-    a = simulate(TISSUE, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10)), duration=0.3)
-    x0 = a[["theta2", "theta4", "theta2_dot", "theta4_dot"]].iloc[-1].to_numpy()
-    b = simulate(TISSUE, OpenLoop(tau2=Constant(-1e-10)), duration=0.3, initial_state=x0)
-    b = b.iloc[1:].assign(t=b["t"].iloc[1:] + a["t"].iloc[-1])
-    return a, pd.concat([a, b], ignore_index=True)
+    return motion_then_rest(TISSUE, 0.3, 0.3)
 
 
 def test_static_k_at_rest(moving_then_rest):

@@ -10,15 +10,13 @@ import pickle
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import motion_then_rest
 
 import estimators
 from estimators import Context, Sample, create
 from estimators.runner import run
-from microgrip.controller import OpenLoop
 from microgrip.params import GripperParams, Tissue
 from microgrip.regressors import build_regression
-from microgrip.signals import Constant, Multisine
-from microgrip.simulate import simulate
 
 TISSUE = Tissue(3e-5, 8e-4)
 TRUTH = np.array([TISSUE.c, TISSUE.k])
@@ -28,11 +26,7 @@ NAMES = estimators.available()
 @pytest.fixture(scope="module")
 def record():
     """0.6 s of multisine (rich excitation), then 0.3 s holding the offset (rest), exact states."""
-    a = simulate(TISSUE, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10)), duration=0.6)
-    x0 = a[["theta2", "theta4", "theta2_dot", "theta4_dot"]].iloc[-1].to_numpy()
-    b = simulate(TISSUE, OpenLoop(tau2=Constant(-1e-10)), duration=0.3, initial_state=x0)
-    b = b.iloc[1:].assign(t=b["t"].iloc[1:] + a["t"].iloc[-1])
-    return pd.concat([a, b], ignore_index=True)
+    return motion_then_rest(TISSUE, 0.6, 0.3)[1]
 
 
 @pytest.fixture(scope="module")
