@@ -75,10 +75,10 @@ def _validate(duration, rate, engine, rtol, ctrl, tissue):
     raise ParameterError(f"simulate: tissue must be a Tissue or TissueSchedule, got {tissue!r}")
 
 
-def _integrate_fast(seg_times, x0, gp, tis, mode, cp, sig_a, sig_b, rtol):
+def _integrate_fast(seg_times, x0, gp, tis, mode, cp, spec_a, spec_b, rtol):
     from . import _compiled
 
-    q = _compiled.pack(gp, tis.c, tis.k, mode, cp, sig_a.spec(), sig_b.spec())
+    q = _compiled.pack(gp, tis.c, tis.k, mode, cp, spec_a, spec_b)
     y, info = scipy.integrate.odeint(_compiled.packed_rhs, x0, seg_times, args=(q,), tfirst=True,
                                      Dfun=_compiled.packed_jac,
                                      rtol=rtol, atol=rtol * STATE_SCALE, mxstep=1_000_000,
@@ -162,6 +162,7 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
     gp = g.as_array()
     cp = ctrl.as_array() if mode == 1 else SafeGrip().as_array()
     sys = closed_loop(ctrl, g) if engine == "control" else None
+    specs = (sig_a.spec(), sig_b.spec())  # once: a PRBS rebuilds its bit sequence on every call
 
     states = np.empty((n, N_STATES))
     states[0] = x
@@ -174,7 +175,7 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
             seg_times = np.append(seg_times, b)
         tis = schedule.tissues[int(np.searchsorted(schedule.times, a, side="right")) - 1]
         if engine == "fast":
-            y = _integrate_fast(seg_times, x, gp, tis, mode, cp, sig_a, sig_b, rtol)
+            y = _integrate_fast(seg_times, x, gp, tis, mode, cp, *specs, rtol)
         else:
             y = _integrate_control(seg_times, x, sys, mode, tis, rtol)
         states[inside] = y[1:1 + len(inside)]
