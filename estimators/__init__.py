@@ -1,6 +1,23 @@
-"""Pluggable (c, k) estimators; importing this package registers the built-in ones."""
+"""Pluggable estimators of the sample's parameters; importing this package registers the built-in ones."""
 
 from . import augmented, baselines, kalman, rls  # noqa: F401  (register "ekf", "ukf", "static", "kf", "rls")
-from .base import Context, Estimator, EstimatorError, Sample, available, create, get, register
+from .base import (
+    BatchEstimator,
+    BatchResult,
+    Context,
+    Estimator,
+    EstimatorError,
+    RegressionEstimator,
+    StateEstimator,
+    available,
+    convert_settings,
+    create,
+    get,
+    register,
+)
 
-__all__ = ["Context", "Sample", "Estimator", "EstimatorError", "register", "get", "create", "available"]
+#: The estimators that ship with microgrip (the registry may hold more: user plugins).
+BUILTIN = ("rls", "kf", "ekf", "ukf", "static")
+
+__all__ = ["BUILTIN", "Context", "BatchResult", "Estimator", "RegressionEstimator", "StateEstimator", "BatchEstimator",
+           "EstimatorError", "register", "get", "create", "available", "convert_settings"]

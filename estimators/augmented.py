@@ -49,7 +49,7 @@ from microgrip import dynamics as _dynamics
 from microgrip import kinematics as _kinematics
 from microgrip.params import GripperParams
 
-from .base import Context, Estimator, EstimatorError, Sample, register
+from .base import Context, EstimatorError, StateEstimator, register
 from .rls import _check_w0
 
 __all__ = ["AugmentedEKF", "AugmentedUKF", "radau_step", "STATE_NAMES"]
@@ -894,13 +894,13 @@ _COMMON_DOC = """
 _INTERP = {"linear": 1, "quadratic": 2, "cubic": 3}
 
 
-class _Augmented(Estimator):
+class _Augmented(StateEstimator):
     """Shared settings, validation, state handling and read-outs of the two filters."""
 
-    uses_regressors = False
-
-    def __init__(self, *, w0=(1e-6, 1e-4), log_std0=4.0, sigma_theta=1e-7, torque_noise=1e-15,
-                 param_walk=0.0, rate_std0=1.0, substeps: int = 1, torque_interp: str = "cubic") -> None:
+    def __init__(self, *, w0: tuple[float, float] = (1e-6, 1e-4), log_std0: float | tuple[float, float] = 4.0,
+                 sigma_theta: float | tuple[float, float] = 1e-7, torque_noise: float | tuple[float, float] = 1e-15,
+                 param_walk: float | tuple[float, float] = 0.0, rate_std0: float = 1.0, substeps: int = 1,
+                 torque_interp: str = "cubic") -> None:
         owner = type(self).__name__
         w = tuple(_number(f"{owner}.w0", v, positive=True) for v in _check_w0(owner, w0))
         s_log, self._log_std0 = _pair(f"{owner}.log_std0", log_std0, "log c, log k", positive=True)
@@ -949,12 +949,12 @@ class _Augmented(Estimator):
         if self._filter is None:
             raise EstimatorError(f"{type(self).__name__}: call reset(context) before using the estimator")
 
-    def update(self, sample: Sample) -> None:
+    def update(self, t, theta, tau) -> None:
         self._need_state()
         name = type(self).__name__
-        theta = _vector(f"{name}.update: Sample.theta", sample.theta, 2)
-        tau = _vector(f"{name}.update: Sample.tau", sample.tau, 2)
-        t = _number(f"{name}.update: Sample.t", sample.t)
+        theta = _vector(f"{name}.update: theta", theta, 2)
+        tau = _vector(f"{name}.update: tau", tau, 2)
+        t = _number(f"{name}.update: t", t)
         z = theta / self._model.scale[:2]
         if math.isnan(self._t_prev):
             # first sample: no interval to integrate over, only the measurement
@@ -1039,7 +1039,7 @@ class AugmentedEKF(_Augmented):
         jumps by many decades on the first samples and diverges. None disables it.
     """
 
-    def __init__(self, *, max_log_step=0.5, **settings) -> None:
+    def __init__(self, *, max_log_step: float | None = 0.5, **settings) -> None:
         if max_log_step is not None:
             max_log_step = _number("AugmentedEKF.max_log_step", max_log_step, positive=True)
         super().__init__(**settings)
@@ -1075,7 +1075,7 @@ class AugmentedUKF(_Augmented):
         which the L-stable integrator handles.
     """
 
-    def __init__(self, *, alpha=1.0, beta=2.0, kappa=0.0, **settings) -> None:
+    def __init__(self, *, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **settings) -> None:
         alpha = _number("AugmentedUKF.alpha", alpha, positive=True)
         if alpha > 1.0:
             raise EstimatorError(f"AugmentedUKF.alpha must be in (0, 1], got {alpha!r}")

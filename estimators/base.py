@@ -1,49 +1,74 @@
-"""The estimator protocol and the name registry.
+"""The estimator protocol: three declared kinds, and the name registry.
 
-Every estimator of the sample's (c, k) follows one small contract:
+Every estimator of the sample's parameters follows one small contract (the river/scikit-learn
+idea: the protocol is declared in base classes, and :func:`estimators.checks.check_estimator`
+verifies it):
 
-* the constructor only validates and stores settings (keyword arguments, no mutable defaults);
+* the constructor only validates and stores settings (keyword arguments, each annotated with its
+  type, no mutable defaults); ``None`` for a noise setting means "calibrated from the record"
+  (:class:`Context.calibration`), never a silent preset;
 * :meth:`Estimator.reset` builds the state for one run from a :class:`Context`;
-* :meth:`Estimator.update` takes one :class:`Sample`;
-* :attr:`estimate` (c in N s/m, k in N/m), :attr:`covariance` (2x2, of c and k, SI) and
-  :attr:`residual` (the innovation of the last update) are read-only views of the state;
-* :meth:`clone` gives a fresh, un-reset copy with the same settings;
-* no history is kept inside: the runner (:mod:`estimators.runner`) records it.
+* :attr:`estimate` (the parameters in SI units, in the order of :attr:`param_names`),
+  :attr:`covariance` (their covariance, SI units squared) and :attr:`residual` (the innovation of
+  the last update) are read-only copies;
+* :meth:`clone` gives a fresh, un-reset copy with the same settings; no history is kept inside.
 
-Two kinds exist. *Regression* estimators (``uses_regressors = True``) consume ``y`` and ``phi`` of
-paper eqs (7)-(8), built by :mod:`microgrip.regressors`. *State* estimators (``False``) consume
-the measured angles and the known torques directly (augmented-state EKF/UKF).
+The kinds, each a base class (dispatch is by ``isinstance``, never by probing attributes):
 
-Register a new estimator with :func:`register`, and it is available to the CLI and the benchmark
-harness by name.
+:class:`RegressionEstimator`
+    consumes one row block ``y`` (m,), ``phi`` (m, 2) of paper eqs (7)-(8) per :meth:`update`
+    (built by :mod:`microgrip.regressors` for its :attr:`~RegressionEstimator.joints`), and has
+    a batch path :meth:`~RegressionEstimator.run_batch` over a whole regression (compiled in the
+    built-in estimators, a loop of ``update`` by default).
+:class:`StateEstimator`
+    consumes the measured angles and the applied torques, ``update(t, theta, tau)``, with the
+    same kind of batch path (augmented-state EKF/UKF).
+:class:`BatchEstimator`
+    needs the whole record at once, :meth:`~BatchEstimator.fit` (the output-error fit).
+
+Register an estimator with :func:`register` and it is available to the CLI, the harness and the
+conformance checks by name.
 """
 
 from __future__ import annotations
 
 import abc
 import copy
+import inspect
+import math
+import types
+import typing
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import ClassVar, NamedTuple, TypeVar
+from typing import TYPE_CHECKING, ClassVar, Literal, NamedTuple, TypeVar, Union
 
 import numpy as np
 
+from microgrip.errors import SettingError
 from microgrip.params import GripperParams
+from microgrip.validation import number, show
+
+if TYPE_CHECKING:
+    from microgrip.calibrate import Calibration
+    from microgrip.records import Record
 
 __all__ = [
     "Context",
-    "Sample",
+    "BatchResult",
     "Estimator",
-    "EstimatorError",
+    "RegressionEstimator",
+    "StateEstimator",
+    "BatchEstimator",
     "register",
     "get",
     "create",
     "available",
+    "convert_settings",
+    "EstimatorError",
 ]
 
-
-class EstimatorError(ValueError):
-    """Bad estimator settings or an unknown estimator name."""
+#: Deprecated alias kept while the code base moves to :mod:`microgrip.errors`.
+EstimatorError = SettingError
 
 
 @dataclass(frozen=True)
@@ -53,61 +78,78 @@ class Context:
     Parameters
     ----------
     gripper : GripperParams
-        The gripper constants the estimator *believes* (may differ from the simulated ones).
+        The gripper constants the estimator *believes* (may differ from the true ones).
     dt : float
         Sample period, s.
     theta0 : tuple of float
         First measured (theta2, theta4), rad: the initial state guess of state estimators.
+    calibration : Calibration, optional
+        What was inferred from the record (angle noise, torque hold, a first estimate); the
+        source of every setting left at ``None``.
     """
 
     gripper: GripperParams
     dt: float
     theta0: tuple[float, float] = (0.0, 0.0)
+    calibration: Calibration | None = None
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.dt) and self.dt > 0):
-            raise EstimatorError(f"Context.dt must be a positive sample period in s, got {self.dt!r}")
+        if not isinstance(self.gripper, GripperParams):
+            raise SettingError(f"Context.gripper must be a GripperParams, got {show(self.gripper)}")
+        number("Context.dt", self.dt, positive=True, unit="s")
+        th = tuple(float(number("Context.theta0", v, unit="rad")) for v in self.theta0)
+        if len(th) != 2:
+            raise SettingError(f"Context.theta0 must be (theta2, theta4) in rad, got {show(self.theta0)}")
+        object.__setattr__(self, "theta0", th)
+
+    def need_calibration(self, owner: str, setting: str):
+        """The calibration, or a SettingError saying that ``setting`` must be given."""
+        if self.calibration is None:
+            raise SettingError(f"{owner}.{setting} was not given and the record was not calibrated: give "
+                               f"{setting}=..., or run through estimators.runner.run (which calibrates)")
+        return self.calibration
 
 
-class Sample(NamedTuple):
-    """One time step of measurements (SI units).
+class BatchResult(NamedTuple):
+    """History of a run, one entry per sample (SI units).
 
-    ``y`` (shape (m,)) and ``phi`` (shape (m, 2), columns multiply c and k) are set for regression
-    estimators; ``theta``/``tau`` are always set.
+    ``estimate`` (n, p): the parameters after each sample; ``covariance`` (n, p, p);
+    ``residual`` (n, m): the a priori residual of each sample (N m for regressions, rad for angles).
     """
 
-    t: float
-    theta: np.ndarray  # (theta2, theta4), rad
-    tau: np.ndarray  # (tau2, tau4), N m
-    y: np.ndarray | None = None
-    phi: np.ndarray | None = None
+    estimate: np.ndarray
+    covariance: np.ndarray
+    residual: np.ndarray
 
 
 class Estimator(abc.ABC):
-    """Base class of all (c, k) estimators; see the module docstring for the contract."""
+    """Base of all estimators; see the module docstring for the contract. Subclass one of
+    :class:`RegressionEstimator`, :class:`StateEstimator` or :class:`BatchEstimator`."""
 
     #: registry name (set by :func:`register`)
     name: ClassVar[str] = ""
-    #: True: consumes y, phi of eqs (7)-(8); False: consumes angles and torques
-    uses_regressors: ClassVar[bool] = True
+    #: the kind, declared by the three base classes
+    kind: ClassVar[str] = ""
+    _settings: dict
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of the estimated parameters, in the order of :attr:`estimate` (SI units)."""
+        return ("c", "k")
 
     @abc.abstractmethod
     def reset(self, context: Context) -> None:
         """Build a fresh state for a run."""
 
-    @abc.abstractmethod
-    def update(self, sample: Sample) -> None:
-        """Absorb one sample."""
-
     @property
     @abc.abstractmethod
     def estimate(self) -> np.ndarray:
-        """Current (c, k): c in N s/m, k in N/m. A copy: mutating it changes nothing."""
+        """Current parameters (c N s/m, k N/m for Kelvin-Voigt). A copy."""
 
     @property
     @abc.abstractmethod
     def covariance(self) -> np.ndarray:
-        """Current 2x2 covariance of (c, k), SI units squared. A copy."""
+        """Current covariance of :attr:`estimate`, SI units squared. A copy."""
 
     @property
     @abc.abstractmethod
@@ -128,18 +170,86 @@ class Estimator(abc.ABC):
         return f"{type(self).__name__}({args})"
 
 
+def _check_context(owner: str, context) -> Context:
+    if not isinstance(context, Context):
+        raise SettingError(f"{owner}.reset needs an estimators.Context, got {show(context)}")
+    return context
+
+
+class RegressionEstimator(Estimator):
+    """An estimator fed the regression of paper eqs (7)-(8), one sample (row block) at a time."""
+
+    kind: ClassVar[str] = "regression"
+
+    @property
+    @abc.abstractmethod
+    def joints(self) -> str:
+        """The regression rows consumed: '1' (jaw 2's equation), '2' (jaw 4's) or 'both'."""
+
+    @abc.abstractmethod
+    def update(self, y: np.ndarray, phi: np.ndarray) -> None:
+        """Absorb one sample: ``y`` (m,) N m, ``phi`` (m, 2) (columns multiply c and k)."""
+
+    def run_batch(self, Y: np.ndarray, Phi: np.ndarray) -> BatchResult:
+        """Absorb ``Y`` (n, m) and ``Phi`` (n, m, 2) and return the history. Must equal looping
+        :meth:`update` (subclasses override it with a compiled loop)."""
+        n, m = Y.shape
+        W = np.empty((n, len(self.param_names)))
+        P = np.empty((n, W.shape[1], W.shape[1]))
+        E = np.empty((n, m))
+        for i in range(n):
+            self.update(Y[i], Phi[i])
+            W[i], P[i], E[i] = self.estimate, self.covariance, self.residual
+        return BatchResult(W, P, E)
+
+
+class StateEstimator(Estimator):
+    """An estimator fed the measured angles and applied torques, one sample at a time."""
+
+    kind: ClassVar[str] = "state"
+
+    @abc.abstractmethod
+    def update(self, t: float, theta: np.ndarray, tau: np.ndarray) -> None:
+        """Absorb one sample: time ``t`` (s), ``theta`` (2,) rad, ``tau`` (2,) N m."""
+
+    def run_batch(self, t: np.ndarray, theta: np.ndarray, tau: np.ndarray) -> BatchResult:
+        """Absorb a whole record and return the history; must equal looping :meth:`update`."""
+        n = len(t)
+        p = len(self.param_names)
+        W = np.empty((n, p))
+        P = np.empty((n, p, p))
+        E = np.empty((n, 2))
+        for i in range(n):
+            self.update(float(t[i]), theta[i], tau[i])
+            W[i], P[i], E[i] = self.estimate, self.covariance, self.residual
+        return BatchResult(W, P, E)
+
+
+class BatchEstimator(Estimator):
+    """An estimator that needs the whole record at once (offline)."""
+
+    kind: ClassVar[str] = "batch"
+
+    @abc.abstractmethod
+    def fit(self, record: Record) -> BatchResult:
+        """Estimate from the whole record; the history's rows are the estimate's evolution
+        (constant, or a growing-window sequence)."""
+
+
 E = TypeVar("E", bound=type[Estimator])
 _REGISTRY: dict[str, type[Estimator]] = {}
+_KINDS = (RegressionEstimator, StateEstimator, BatchEstimator)
 
 
 def register(name: str) -> Callable[[E], E]:
-    """Class decorator: make an estimator available by ``name`` (CLI, harness)."""
+    """Class decorator: make an estimator available by ``name`` (CLI, harness, checks)."""
 
     def deco(cls: E) -> E:
-        if not (isinstance(cls, type) and issubclass(cls, Estimator)):
-            raise EstimatorError(f"register({name!r}) needs an Estimator subclass, got {cls!r}")
+        if not (isinstance(cls, type) and issubclass(cls, _KINDS)):
+            raise SettingError(f"register({name!r}) needs a subclass of RegressionEstimator, StateEstimator or "
+                               f"BatchEstimator, got {show(cls)}")
         if name in _REGISTRY and _REGISTRY[name] is not cls:
-            raise EstimatorError(f"an estimator named {name!r} is already registered ({_REGISTRY[name].__name__})")
+            raise SettingError(f"an estimator named {name!r} is already registered ({_REGISTRY[name].__name__})")
         cls.name = name
         _REGISTRY[name] = cls
         return cls
@@ -151,15 +261,109 @@ def get(name: str) -> type[Estimator]:
     """The estimator class registered as ``name``."""
     try:
         return _REGISTRY[name]
-    except KeyError:
-        raise EstimatorError(f"unknown estimator {name!r}; available: {', '.join(available())}") from None
+    except (KeyError, TypeError):
+        raise SettingError(f"unknown estimator {show(name)}; available: {', '.join(available())}") from None
+
+
+def _parameters(cls: type[Estimator]) -> dict[str, inspect.Parameter]:
+    params = {}
+    for klass in reversed(cls.__mro__):
+        init = klass.__dict__.get("__init__")
+        if init is None:
+            continue
+        for p in inspect.signature(init).parameters.values():
+            if p.kind is p.KEYWORD_ONLY:
+                params[p.name] = p
+    return params
 
 
 def create(name: str, **settings) -> Estimator:
-    """Instantiate the estimator registered as ``name`` with ``settings``."""
-    return get(name)(**settings)
+    """Instantiate the estimator registered as ``name``; an unknown setting is one clear error."""
+    cls = get(name)
+    allowed = _parameters(cls)
+    unknown = sorted(set(settings) - set(allowed))
+    if unknown:
+        raise SettingError(f"estimator {name!r} has no setting {', '.join(map(repr, unknown))}; its settings: "
+                           f"{', '.join(sorted(allowed)) or 'none'}")
+    return cls(**settings)
 
 
 def available() -> list[str]:
     """Registered estimator names, sorted."""
     return sorted(_REGISTRY)
+
+
+# ---------------------------------------------------------------------------- settings from text
+_TRUE = {"true", "yes", "on", "1"}
+_FALSE = {"false", "no", "off", "0"}
+
+
+def _convert(owner: str, key: str, text: str, hint) -> object:
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (Union, types.UnionType):
+        if type(None) in args and text.strip().lower() in ("none", "null", ""):
+            return None
+        errors = []
+        for a in (a for a in args if a is not type(None)):
+            try:
+                return _convert(owner, key, text, a)
+            except SettingError as exc:
+                errors.append(str(exc))
+        raise SettingError(errors[-1] if errors else f"{owner} setting {key}: cannot read {text!r}")
+    if origin is Literal:
+        if text in args:
+            return text
+        raise SettingError(f"{owner} setting {key} must be one of {', '.join(map(repr, args))}, got {text!r}")
+    if origin is tuple:
+        parts = [p.strip() for p in text.split(",")]
+        inner = [a for a in args if a is not Ellipsis]
+        if Ellipsis not in args and len(parts) != len(inner):
+            raise SettingError(f"{owner} setting {key} needs {len(inner)} comma-separated values, got {text!r}")
+        types_ = inner * len(parts) if Ellipsis in args else inner
+        return tuple(_convert(owner, key, p, a) for p, a in zip(parts, types_, strict=True))
+    if hint is bool:
+        low = text.strip().lower()
+        if low in _TRUE:
+            return True
+        if low in _FALSE:
+            return False
+        raise SettingError(f"{owner} setting {key} must be true or false, got {text!r}")
+    if hint is int:
+        try:
+            return int(text.strip())
+        except ValueError:
+            raise SettingError(f"{owner} setting {key} must be an integer, got {text!r}") from None
+    if hint is float:
+        try:
+            v = float(text.strip())
+        except ValueError:
+            raise SettingError(f"{owner} setting {key} must be a number, got {text!r}") from None
+        if math.isnan(v):
+            raise SettingError(f"{owner} setting {key} must be a number, got {text!r}")
+        return v
+    if hint is str:
+        return text
+    raise SettingError(f"{owner} setting {key} cannot be given as text (type {hint})")
+
+
+def convert_settings(name: str, texts: dict[str, str]) -> dict[str, object]:
+    """Settings given as text (the CLI's ``--set NAME=VALUE``), converted by the estimator's
+    constructor annotations: ``joints=2`` stays the string '2', ``lam=0.995`` becomes a float,
+    ``w0=1e-6,1e-4`` a pair, ``windup_guard=false`` a bool."""
+    cls = get(name)
+    params = _parameters(cls)
+    hints = {}
+    for klass in reversed(cls.__mro__):
+        init = klass.__dict__.get("__init__")
+        if init is not None:
+            hints.update(typing.get_type_hints(init, globalns=vars(inspect.getmodule(klass))))
+    out = {}
+    for key, text in texts.items():
+        if key not in params:
+            raise SettingError(f"estimator {name!r} has no setting {key!r}; its settings: {', '.join(sorted(params))}")
+        hint = hints.get(key)
+        if hint is None:
+            raise SettingError(f"estimator {name!r} setting {key!r} has no type annotation; it cannot be set as text")
+        out[key] = _convert(name, key, text, hint)
+    return out

@@ -13,14 +13,14 @@ from typing import ClassVar
 
 import numpy as np
 
-from .base import Context, Estimator, EstimatorError, Sample, register
+from .base import Context, EstimatorError, RegressionEstimator, register
 from .rls import _number, regression_arrays
 
 __all__ = ["StaticStiffness"]
 
 
 @register("static")
-class StaticStiffness(Estimator):
+class StaticStiffness(RegressionEstimator):
     """Safe-grip static stiffness ``k = (k4 th4 - tau4) / (s4 u)`` from samples at rest.
 
     Consumes joint 2's regression row (``y2 = I4 th4_ddot + c4 th4_dot + k4 th4 - tau4``,
@@ -46,7 +46,6 @@ class StaticStiffness(Estimator):
     ``rest_tol c / (k window_s)`` relative.
     """
 
-    uses_regressors = True
     #: this estimator gives no damping estimate
     estimates_c: ClassVar[bool] = False
 
@@ -81,9 +80,9 @@ class StaticStiffness(Estimator):
         sw, syp, spp = self._sums[:3]
         return syp / spp if sw > 0 and spp > 0 else math.nan
 
-    def update(self, sample: Sample) -> None:
+    def update(self, y, phi) -> None:
         self._need_state()
-        y, phi = regression_arrays("StaticStiffness", sample, 1)
+        y, phi = regression_arrays("StaticStiffness", y, phi, 1)
         yv, pc, pk = y[0, 0], phi[0, 0, 0], phi[0, 0, 1]
         self._residual = np.array([yv - pk * self._k()])
         if pk != 0.0 and abs(pc) * self._settings["window_s"] <= self._settings["rest_tol"] * abs(pk):

@@ -19,14 +19,14 @@ from filterpy.kalman import KalmanFilter
 
 from microgrip.regressors import joint_rows
 
-from .base import Context, Estimator, EstimatorError, Sample, register
+from .base import Context, EstimatorError, RegressionEstimator, register
 from .rls import _check_joints, _check_w0, _number, regression_arrays
 
 __all__ = ["KalmanRLS"]
 
 
 @register("kf")
-class KalmanRLS(Estimator):
+class KalmanRLS(RegressionEstimator):
     """Random-walk Kalman filter of (c, k) on the regression of paper eqs (7)-(8).
 
     Parameters
@@ -58,8 +58,6 @@ class KalmanRLS(Estimator):
     Rows of a sample are absorbed one at a time (sequential scalar updates, equivalent for
     independent rows).
     """
-
-    uses_regressors = True
 
     def __init__(self, *, q: float = 0.0, r: float | tuple[float, ...] = 1.0, p0: float = 1e20,
                  w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "both") -> None:
@@ -110,9 +108,9 @@ class KalmanRLS(Estimator):
         if self._kf is None:
             raise EstimatorError("KalmanRLS: call reset(context) before using the estimator")
 
-    def update(self, sample: Sample) -> None:
+    def update(self, y, phi) -> None:
         self._need_state()
-        y, phi = regression_arrays("KalmanRLS", sample, self._m)
+        y, phi = regression_arrays("KalmanRLS", y, phi, self._m)
         y, phi = y[0], phi[0]
         kf = self._kf
         kf.predict()

@@ -35,30 +35,17 @@ record and returns the history (the estimator keeps none).
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
 import numba
 import numpy as np
 
 from microgrip.regressors import JOINTS, joint_rows
 
-from .base import Context, Estimator, EstimatorError, Sample, register
+from .base import BatchResult, Context, EstimatorError, RegressionEstimator, register
 
 __all__ = ["ForgettingFactorRLS", "BatchResult", "rls_kernel"]
 
 _D_MIN = 1e-300  # floor of the U-D diagonal: keeps P strictly positive definite at any input
-
-
-class BatchResult(NamedTuple):
-    """History of a batch run, one entry per sample (SI units).
-
-    ``estimate`` (n, 2): (c N s/m, k N/m) after each sample; ``covariance`` (n, 2, 2) of (c, k);
-    ``residual`` (n, m): a priori residual of each regression row, N m.
-    """
-
-    estimate: np.ndarray
-    covariance: np.ndarray
-    residual: np.ndarray
 
 
 @numba.njit(cache=True)
@@ -169,23 +156,23 @@ def _check_joints(owner: str, joints) -> str:
     return joints
 
 
-def regression_arrays(owner: str, sample: Sample, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(y (1, m), phi (1, m, 2))`` of a regression sample, checked (shared by the estimators)."""
-    if sample.y is None or sample.phi is None:
-        raise EstimatorError(f"{owner} is a regression estimator: the sample needs y and phi "
-                             "(build them with microgrip.regressors, or use estimators.runner.run)")
-    y = np.asarray(sample.y, dtype=float).reshape(-1)
-    phi = np.asarray(sample.phi, dtype=float)
+def regression_arrays(owner: str, y, phi, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(y (1, m), phi (1, m, 2))`` of one regression sample, checked (shared by the estimators)."""
+    try:
+        y = np.array(y, dtype=float).reshape(-1)
+        phi = np.array(phi, dtype=float)
+    except (TypeError, ValueError):
+        raise EstimatorError(f"{owner}.update needs numeric y (m,) and phi (m, 2)") from None
     if y.shape != (m,) or phi.shape != (m, 2):
         raise EstimatorError(f"{owner} expects y of shape ({m},) and phi of shape ({m}, 2) for its joints "
                              f"setting, got {y.shape} and {phi.shape}")
     if not (np.isfinite(y).all() and np.isfinite(phi).all()):
-        raise EstimatorError(f"{owner}: sample at t = {sample.t!r} s has a NaN/infinite y or phi")
+        raise EstimatorError(f"{owner}.update: y or phi holds NaN or infinite values")
     return y.reshape(1, m), phi.reshape(1, m, 2)
 
 
 @register("rls")
-class ForgettingFactorRLS(Estimator):
+class ForgettingFactorRLS(RegressionEstimator):
     """Forgetting-factor RLS of (c, k), paper eqs (10)-(13), scaled and in U-D form.
 
     Parameters
@@ -210,8 +197,6 @@ class ForgettingFactorRLS(Estimator):
     residual really has unit variance and is white; use :class:`estimators.kalman.KalmanRLS`
     with ``r`` set to the noise level for a calibrated sigma.
     """
-
-    uses_regressors = True
 
     def __init__(self, *, lam: float = 0.99, p0: float = 1e20, w0: tuple[float, float] = (1e-9, 1e-7),
                  windup_guard: bool = True, joints: str = "both") -> None:
@@ -272,10 +257,10 @@ class ForgettingFactorRLS(Estimator):
             self._residual = E[-1].copy()
         return BatchResult(W, P, E)
 
-    def update(self, sample: Sample) -> None:
+    def update(self, y, phi) -> None:
         self._need_state()
-        y, phi = regression_arrays(type(self).__name__, sample, self._m)
-        self._run(y, phi)
+        Y, Phi = regression_arrays(type(self).__name__, y, phi, self._m)
+        self._run(Y, Phi)
 
     def run_batch(self, Y, Phi) -> BatchResult:
         """Absorb a whole record at compiled speed; identical to looping :meth:`update`.

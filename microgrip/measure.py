@@ -29,8 +29,12 @@ class ChannelNoise:
     def __post_init__(self) -> None:
         if (self.snr_db is None) == (self.sigma is None):
             raise ParameterError("ChannelNoise needs exactly one of snr_db (dB) or sigma (SI units)")
-        if self.snr_db is not None and (not isinstance(self.snr_db, (int, float)) or math.isnan(self.snr_db)):
-            raise ParameterError(f"ChannelNoise.snr_db must be a number of dB (inf for none), got {self.snr_db!r}")
+        if self.snr_db is not None:
+            if isinstance(self.snr_db, bool) or not isinstance(self.snr_db, (int, float)) or math.isnan(self.snr_db):
+                raise ParameterError(f"ChannelNoise.snr_db must be a number of dB (inf for none), got {self.snr_db!r}")
+            if self.snr_db == -math.inf or self.snr_db < -40.0:
+                raise ParameterError(f"ChannelNoise.snr_db must be >= -40 dB (noise 100 times the signal) or inf "
+                                     f"for none, got {self.snr_db!r}")
         if self.sigma is not None and (not math.isfinite(self.sigma) or self.sigma < 0):
             raise ParameterError(f"ChannelNoise.sigma must be finite and >= 0, got {self.sigma!r}")
 
@@ -76,7 +80,8 @@ class Noise:
 def apply_noise(data: pd.DataFrame, noise: Noise | None) -> pd.DataFrame:
     """A copy of ``data`` whose measured channels carry ``noise``.
 
-    The clean values of every noisy channel move to ``<channel>_true``; ``data`` is not modified.
+    The clean values of every noisy channel are kept in ``<channel>_true`` (written if absent);
+    ``data`` is not modified.
     """
     out = data.copy()
     if noise is None:
@@ -88,6 +93,7 @@ def apply_noise(data: pd.DataFrame, noise: Noise | None) -> pd.DataFrame:
             continue
         clean = data[name].to_numpy(float)
         sd = spec.std(clean)
-        out[f"{name}_true"] = clean
+        if f"{name}_true" not in out.columns:
+            out[f"{name}_true"] = clean
         out[name] = clean + sd * np.random.default_rng(child).standard_normal(clean.shape)
     return out

@@ -8,10 +8,13 @@ are produced only at the boundary (:meth:`Tissue.as_params`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 
 import numpy as np
+
+from .errors import InputError, SettingError
+from .validation import number
 
 try:  # Python >= 3.11
     import tomllib
@@ -29,17 +32,12 @@ __all__ = [
 ]
 
 
-class ParameterError(ValueError):
-    """A physically impossible or malformed parameter (the message names the field)."""
+#: Deprecated alias: every bad parameter is a :class:`microgrip.errors.SettingError`.
+ParameterError = SettingError
 
 
-def _check_positive(owner: str, name: str, value: float) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ParameterError(f"{owner}.{name} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ParameterError(f"{owner}.{name} must be finite, got {value!r}")
-    if value <= 0:
-        raise ParameterError(f"{owner}.{name} must be > 0 (SI units), got {value!r}")
+def _check_positive(owner: str, name: str, value: float, hi: float | None = None) -> None:
+    number(f"{owner}.{name}", value, positive=True, hi=hi, unit="(SI units)")
 
 
 @dataclass(frozen=True)
@@ -81,12 +79,12 @@ class GripperParams:
         for f in fields(self):
             _check_positive("GripperParams", f.name, getattr(self, f.name))
         if self.u_hat >= self.d:
-            raise ParameterError(
+            raise SettingError(
                 f"GripperParams.u_hat ({self.u_hat:g} m) must be shorter than the hinge distance "
                 f"d ({self.d:g} m): the jaws lean inwards to touch the sample"
             )
         if self.d - self.u_hat >= 2 * self.l:
-            raise ParameterError(
+            raise SettingError(
                 f"GripperParams.l ({self.l:g} m) is too short: jaws of length l cannot bridge "
                 f"d - u_hat = {self.d - self.u_hat:g} m (need 2 l > d - u_hat)"
             )
@@ -114,7 +112,7 @@ class GripperParams:
         values = {f.name: getattr(self, f.name) for f in fields(self)}
         for n in names:
             if n not in values:
-                raise ParameterError(f"GripperParams has no field {n!r}; fields: {sorted(values)}")
+                raise SettingError(f"GripperParams has no field {n!r}; fields: {sorted(values)}")
             values[n] = values[n] * factor
         return GripperParams(**values)
 
@@ -135,8 +133,11 @@ class Tissue:
     k: float
 
     def __post_init__(self) -> None:
-        _check_positive("Tissue", "c", self.c)
-        _check_positive("Tissue", "k", self.k)
+        # beyond these the sample is no longer soft tissue between micro-jaws (and the jaw
+        # dynamics become arbitrarily stiff): c 1 N s/m is 1e12 times the hinge damping's
+        # linear equivalent, k 1e3 N/m is 3e6 times the hinge stiffness's
+        _check_positive("Tissue", "c", self.c, hi=1.0)
+        _check_positive("Tissue", "k", self.k, hi=1e3)
 
     def as_params(self) -> dict[str, float]:
         """python-control ``params`` for the gripper system."""
@@ -155,16 +156,16 @@ class TissueSchedule:
 
     def __post_init__(self) -> None:
         if len(self.times) != len(self.tissues) or not self.times:
-            raise ParameterError("TissueSchedule needs one start time per tissue (at least one)")
+            raise SettingError("TissueSchedule needs one start time per tissue (at least one)")
         if self.times[0] != 0.0:
-            raise ParameterError(f"TissueSchedule.times[0] must be 0.0 s, got {self.times[0]!r}")
+            raise SettingError(f"TissueSchedule.times[0] must be 0.0 s, got {self.times[0]!r}")
         if any(not math.isfinite(t) for t in self.times) or any(
             b <= a for a, b in zip(self.times, self.times[1:], strict=False)
         ):
-            raise ParameterError(f"TissueSchedule.times must be finite and increasing, got {self.times}")
+            raise SettingError(f"TissueSchedule.times must be finite and increasing, got {self.times}")
         for t in self.tissues:
             if not isinstance(t, Tissue):
-                raise ParameterError(f"TissueSchedule.tissues must hold Tissue objects, got {t!r}")
+                raise SettingError(f"TissueSchedule.tissues must hold Tissue objects, got {t!r}")
 
     @classmethod
     def constant(cls, tissue: Tissue) -> TissueSchedule:
@@ -196,7 +197,7 @@ def paper_case(n: int | str) -> Tissue:
     try:
         return PAPER_CASES[int(n)]
     except (KeyError, ValueError):
-        raise ParameterError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
+        raise SettingError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
 
 
 def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
@@ -205,23 +206,37 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     Missing gripper fields take the paper's values; unknown keys are an error (no silent typos).
     """
     path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{path} is a folder, not a TOML file")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise ParameterError(f"{path}: no such file") from None
+        raise InputError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read it ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ParameterError(f"{path}: not valid TOML ({exc})") from None
+        raise InputError(f"{path}: not valid TOML ({str(exc).splitlines()[0]})") from None
     unknown = set(data) - {"gripper", "tissue"}
     if unknown:
-        raise ParameterError(f"{path}: unknown table(s) {sorted(unknown)}; expected [gripper] and [tissue]")
+        raise InputError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [gripper] and [tissue]")
 
-    def build(cls, table: dict):
-        names = {f.name for f in fields(cls)}
-        bad = set(table) - names
+    def build(cls, key: str):
+        table = data.get(key, {})
+        if not isinstance(table, dict):
+            raise InputError(f"{path}: {key} must be a table ([{key}] with name = value lines), got {table!r}")
+        names = [f.name for f in fields(cls) if f.init]
+        bad = sorted(set(table) - set(names))
         if bad:
-            raise ParameterError(f"{path}: unknown key(s) {sorted(bad)} in [{cls.__name__}]; allowed: {sorted(names)}")
-        return cls(**table)
+            raise InputError(f"{path}: unknown key(s) {', '.join(bad)} in [{key}]; allowed: {', '.join(names)}")
+        required = [f.name for f in fields(cls) if f.init and f.default is MISSING and f.default_factory is MISSING]
+        absent = [n for n in required if n not in table]
+        if absent:
+            raise InputError(f"{path}: [{key}] lacks {', '.join(absent)} (SI units)")
+        try:
+            return cls(**table)
+        except SettingError as exc:
+            raise InputError(f"{path}: [{key}]: {exc}") from None
 
-    gripper = build(GripperParams, data.get("gripper", {}))
-    tissue = build(Tissue, data["tissue"]) if "tissue" in data else None
+    gripper = build(GripperParams, "gripper")
+    tissue = build(Tissue, "tissue") if "tissue" in data else None
     return gripper, tissue

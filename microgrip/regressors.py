@@ -23,51 +23,31 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import pandas as pd
 import scipy.signal
 
+from .calibrate import HOLDS
+from .errors import InputError, NotIdentifiableError, SettingError
 from .kinematics import chain, deformation_rate
 from .params import GripperParams
+from .records import Record
+from .validation import choice, integer, number
 
 __all__ = [
-    "RegressorError",
-    "MissingColumnError",
-    "NonFiniteDataError",
-    "TimeAxisError",
     "Differentiator",
     "Regression",
     "JOINTS",
-    "MEASURED_COLUMNS",
-    "DERIVATIVE_COLUMNS",
+    "DERIVATIVES",
     "joint_rows",
-    "validate_measurements",
-    "regressors",
+    "held_torque",
     "build_regression",
     "effective_noise_variance",
 ]
 
 #: Accepted values of ``joints``: joint 1 (actuated jaw, eq 1), joint 2 (passive jaw, eq 2), both.
 JOINTS = ("1", "2", "both")
-#: Columns every measurement table must hold (s, rad, rad, N m, N m).
-MEASURED_COLUMNS = ("t", "theta2", "theta4", "tau2", "tau4")
-#: Optional exact rates (rad/s) and accelerations (rad/s^2), e.g. from :func:`microgrip.simulate.simulate`.
-DERIVATIVE_COLUMNS = ("theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot")
-
-
-class RegressorError(ValueError):
-    """A measurement table or setting the regression cannot use (the message says how to fix it)."""
-
-
-class MissingColumnError(RegressorError):
-    """A required column is absent."""
-
-
-class NonFiniteDataError(RegressorError):
-    """A column holds NaN or infinity."""
-
-
-class TimeAxisError(RegressorError):
-    """The time axis is too short, not strictly increasing or not evenly sampled."""
+#: Where rates and accelerations come from: derived from the angles (default), or measured by a
+#: sensor (the record's ``theta*_dot``, ``theta*_ddot`` columns; never the simulator's ``_true`` ones).
+DERIVATIVES = ("derive", "measured")
 
 
 @dataclass(frozen=True)
@@ -113,13 +93,8 @@ class Differentiator:
     polyorder: int = 3
 
     def __post_init__(self) -> None:
-        w = self.window_s
-        number = isinstance(w, (int, float, np.floating)) and not isinstance(w, bool)
-        if not number or not math.isfinite(w) or w <= 0:
-            raise RegressorError(f"Differentiator.window_s must be a positive window length in s, got {w!r}")
-        p = self.polyorder
-        if isinstance(p, bool) or not isinstance(p, (int, np.integer)) or not 0 <= p <= 8:
-            raise RegressorError(f"Differentiator.polyorder must be an integer in 0..8, got {p!r}")
+        number("Differentiator.window_s", self.window_s, positive=True, unit="s")
+        integer("Differentiator.polyorder", self.polyorder, lo=0, hi=8)
 
     def window_samples(self, dt: float) -> int:
         """Odd window length in samples for the sample period ``dt`` (s)."""
@@ -148,7 +123,7 @@ class Differentiator:
         """
         n = self.window_samples(dt)
         if x.shape[0] < n + 4:
-            raise TimeAxisError(
+            raise NotIdentifiableError(
                 f"the Savitzky-Golay window ({n} samples = {self.window_s:g} s) needs at least "
                 f"{n + 4} samples, "
                 f"the data has {x.shape[0]}: record longer or shorten Differentiator.window_s"
@@ -177,130 +152,81 @@ class Regression(NamedTuple):
 
 def joint_rows(joints: str) -> tuple[int, ...]:
     """Row indices (0 = joint 1, 1 = joint 2) for ``joints`` in :data:`JOINTS`."""
-    if joints == "1":
-        return (0,)
-    if joints == "2":
-        return (1,)
-    if joints == "both":
-        return (0, 1)
-    raise RegressorError(f"joints must be one of {', '.join(repr(j) for j in JOINTS)}, got {joints!r}")
+    choice("joints", joints, JOINTS)
+    return {"1": (0,), "2": (1,), "both": (0, 1)}[joints]
 
 
-def validate_measurements(data: pd.DataFrame, columns=MEASURED_COLUMNS, *, rel_tol: float = 1e-6) -> float:
-    """Check a measurement table and return its sample period, s.
+def held_torque(tau: np.ndarray, hold: str) -> np.ndarray:
+    """The torque a low-pass (the regression's smoothing filter) sees at each sample time.
 
-    Parameters
-    ----------
-    data : pandas.DataFrame
-        The table; not modified.
-    columns : sequence of str
-        Columns that must be present, numeric and finite.
-    rel_tol : float
-        Allowed deviation of each time step from the median step, relative to it.
-
-    Returns
-    -------
-    float
-        The (median) sample period dt, s.
-
-    Raises
-    ------
-    MissingColumnError, NonFiniteDataError, TimeAxisError
-        With a message saying which column or row is at fault and how to fix it.
+    With ``hold='zoh'`` the torque is ``tau[n]`` on [t_n, t_n+1): its local average around t_n,
+    what the smoothed angles respond to, is ``(tau[n-1] + tau[n]) / 2`` (the staircase is the
+    interpolated torque delayed by half a step). 'linear' and 'cubic' pass through the samples.
     """
-    if not isinstance(data, pd.DataFrame):
-        raise RegressorError(f"measurements must be a pandas DataFrame, got {type(data).__name__}")
-    missing = [c for c in columns if c not in data.columns]
-    if missing:
-        raise MissingColumnError(
-            f"measurement table lacks column(s) {', '.join(missing)}; it needs {', '.join(columns)} "
-            f"(SI units: s, rad, N m); has {', '.join(map(str, data.columns))}"
-        )
-    for c in columns:
-        try:
-            col = data[c].to_numpy(dtype=float)
-        except (TypeError, ValueError):
-            msg = f"column {c!r} is not numeric: convert it to floats (SI units)"
-            raise NonFiniteDataError(msg) from None
-        bad = ~np.isfinite(col)
-        if bad.any():
-            i = int(np.argmax(bad))
-            raise NonFiniteDataError(
-                f"column {c!r} holds {int(bad.sum())} NaN/infinite value(s), first at row {i} "
-                f"(t = {data['t'].iloc[i] if 't' in data.columns else '?'}): drop or interpolate them first"
-            )
-    t = data["t"].to_numpy(dtype=float)
-    if len(t) < 3:
-        raise TimeAxisError(f"need at least 3 samples, got {len(t)}")
-    dts = np.diff(t)
-    if np.any(dts <= 0):
-        i = int(np.argmax(dts <= 0))
-        raise TimeAxisError(
-            f"time axis must increase strictly: t[{i + 1}] = {t[i + 1]!r} s follows t[{i}] = {t[i]!r} s; "
-            "sort the table by t and drop duplicate rows"
-        )
-    dt = float(np.median(dts))
-    dev = np.abs(dts - dt)
-    if np.any(dev > rel_tol * dt):
-        i = int(np.argmax(dev))
-        raise TimeAxisError(
-            f"time axis must be evenly sampled: step {i} is {dts[i]:.6g} s against a median of {dt:.6g} s "
-            f"(tolerance {rel_tol:g} relative); resample the data onto a uniform grid first"
-        )
-    return dt
+    choice("hold", hold, HOLDS)
+    tau = np.asarray(tau, dtype=float)
+    if hold != "zoh":
+        return tau
+    out = tau.copy()
+    out[1:] = 0.5 * (tau[1:] + tau[:-1])
+    return out
 
 
-def build_regression(data: pd.DataFrame, gripper: GripperParams | None = None, *, joints: str = "both",
-                     differentiator: Differentiator | None = None) -> Regression:
-    """Regression ``y = phi^T (c, k)`` of paper eqs (7)-(8) from a measurement table.
+def build_regression(record: Record, gripper: GripperParams | None = None, *, joints: str = "both",
+                     derivatives: str = "derive", differentiator: Differentiator | None = None,
+                     hold: str = "cubic") -> Regression:
+    """Regression ``y = phi^T (c, k)`` of paper eqs (7)-(8) from a record.
 
     Parameters
     ----------
-    data : pandas.DataFrame
-        Columns ``t`` (s, uniform), ``theta2``, ``theta4`` (rad), ``tau2``, ``tau4`` (N m), and
-        optionally the exact ``theta2_dot, theta4_dot`` (rad/s), ``theta2_ddot, theta4_ddot``
-        (rad/s^2). Not modified.
+    record : Record
+        The validated measurement record (:mod:`microgrip.records`).
     gripper : GripperParams, optional
         The constants the estimator believes; the paper's by default.
     joints : {'1', '2', 'both'}
         Which equations: 1 (actuated jaw), 2 (passive jaw) or both stacked (rows 1 then 2).
-    differentiator : Differentiator, optional
-        If given, rates and accelerations are always derived with it (exact columns, if any, are
-        ignored). If None, the exact columns are used when all four are present, else they are
-        derived with ``Differentiator()``; a partial set is ignored rather than mixed with
-        derived ones (mixing filtered and unfiltered terms would bias the fit).
+    derivatives : {'derive', 'measured'}
+        'derive' (default): rates and accelerations from the angles with ``differentiator``
+        (``Differentiator()`` by default), every term smoothed by the same filter. 'measured': the
+        record's sensor columns ``theta*_dot``, ``theta*_ddot`` (an InputError if it has none).
+    hold : {'zoh', 'linear', 'cubic'}
+        How the torques move between samples (:func:`held_torque`; derived regressions only).
 
     Returns
     -------
     Regression
         ``t`` (n,), ``y`` (n, m), ``phi`` (n, m, 2), with m = 1 or 2. With derived rates the
-        first and last :meth:`Differentiator.margin` samples are dropped (one-sided fits), so
-        ``t`` starts half a window after the data.
+        first and last :meth:`Differentiator.margin` samples are dropped (one-sided fits).
     """
     rows = joint_rows(joints)
+    choice("derivatives", derivatives, DERIVATIVES)
     g = gripper if gripper is not None else GripperParams()
     if not isinstance(g, GripperParams):
-        raise RegressorError(f"gripper must be a GripperParams, got {g!r}")
+        raise SettingError(f"gripper must be a GripperParams, got {g!r}")
+    if not isinstance(record, Record):
+        raise SettingError(f"build_regression needs a microgrip.records.Record, got {type(record).__name__}")
     if differentiator is not None and not isinstance(differentiator, Differentiator):
-        raise RegressorError(f"differentiator must be a Differentiator or None, got {differentiator!r}")
-    have_exact = all(c in data.columns for c in DERIVATIVE_COLUMNS)
-    derive = differentiator is not None or not have_exact
-    cols = MEASURED_COLUMNS if derive else MEASURED_COLUMNS + DERIVATIVE_COLUMNS
-    dt = validate_measurements(data, cols)
-    t = data["t"].to_numpy(dtype=float).copy()
-    raw = np.column_stack([data[c].to_numpy(dtype=float) for c in ("theta2", "theta4", "tau2", "tau4")])
+        raise SettingError(f"differentiator must be a Differentiator or None, got {differentiator!r}")
+    t = record.t
     keep = slice(None)
-    if derive:
+    if derivatives == "measured":
+        if not record.has_derivatives:
+            raise InputError(f"{record.source}: derivatives='measured' needs the sensor columns theta2_dot, "
+                             "theta4_dot, theta2_ddot, theta4_ddot (the simulator's *_true columns are truth, "
+                             "never measurements); use derivatives='derive'")
+        th2, th4 = record.theta.T
+        tau2, tau4 = record.tau.T
+        w2, w4 = record.rates.T
+        a2, a4 = record.accelerations.T
+    else:
         diff = differentiator if differentiator is not None else Differentiator()
-        smooth, rate, acc = diff.apply(raw, dt)  # the same filter on angles and torques
+        raw = np.column_stack([record.theta, held_torque(record.tau, hold)])
+        smooth, rate, acc = diff.apply(raw, record.dt)  # the same filter on angles and torques
         th2, th4, tau2, tau4 = smooth.T
         w2, w4 = rate[:, :2].T
         a2, a4 = acc[:, :2].T
-        m = diff.margin(dt)
+        m = diff.margin(record.dt)
         keep = slice(m, len(t) - m)
-    else:
-        th2, th4, tau2, tau4 = raw.T
-        w2, w4, a2, a4 = (data[c].to_numpy(dtype=float) for c in DERIVATIVE_COLUMNS)
     ch = chain(th2, th4, g)
     ud = deformation_rate(th2, th4, w2, w4, g)
     y_all = (g.I2 * a2 + g.c2 * w2 + g.k2 * th2 - tau2,
@@ -309,14 +235,7 @@ def build_regression(data: pd.DataFrame, gripper: GripperParams | None = None, *
                np.column_stack([ch.s4 * ud, ch.s4 * ch.u]))
     y = np.column_stack([y_all[r] for r in rows])
     phi = np.stack([phi_all[r] for r in rows], axis=1)
-    return Regression(t[keep], y[keep], phi[keep], joints, derive, np.arange(len(t))[keep])
-
-
-def regressors(data: pd.DataFrame, gripper: GripperParams | None = None, *, joints: str = "both",
-               differentiator: Differentiator | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """``(y, phi)`` of :func:`build_regression`: shapes (n, m) and (n, m, 2), SI units."""
-    reg = build_regression(data, gripper, joints=joints, differentiator=differentiator)
-    return reg.y, reg.phi
+    return Regression(t[keep], y[keep], phi[keep], joints, derivatives == "derive", np.arange(len(t))[keep])
 
 
 def effective_noise_variance(y: np.ndarray, phi: np.ndarray, w: np.ndarray | None = None, *,
@@ -352,10 +271,10 @@ def effective_noise_variance(y: np.ndarray, phi: np.ndarray, w: np.ndarray | Non
     y = np.asarray(y, dtype=float)
     phi = np.asarray(phi, dtype=float)
     if y.ndim != 2 or phi.shape != (*y.shape, 2) or len(y) < 3:
-        raise RegressorError(f"effective_noise_variance needs y (n, m) and phi (n, m, 2), n >= 3; got "
+        raise SettingError(f"effective_noise_variance needs y (n, m) and phi (n, m, 2), n >= 3; got "
                              f"{y.shape} and {phi.shape}")
     if not (np.isfinite(y).all() and np.isfinite(phi).all()):
-        raise RegressorError("effective_noise_variance: y/phi hold NaN or infinite values")
+        raise SettingError("effective_noise_variance: y/phi hold NaN or infinite values")
     n, m = y.shape
     lag = int(math.ceil(4 * (n / 100.0) ** (2.0 / 9.0))) if max_lag is None else int(max_lag)
     lag = max(0, min(lag, n - 1))

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import scipy.signal
 from numba.extending import register_jitable
+
+from .errors import SettingError
 
 __all__ = [
     "Signal",
@@ -29,7 +29,6 @@ __all__ = [
     "Chirp",
     "PRBS",
     "Replay",
-    "read_torque_csv",
     "evaluate_core",
     "SignalError",
 ]
@@ -37,8 +36,8 @@ __all__ = [
 KIND_ZERO, KIND_SINES, KIND_CHIRP, KIND_TABLE = 0, 1, 2, 3
 
 
-class SignalError(ValueError):
-    """A malformed signal definition or torque file (the message says what to fix)."""
+#: Deprecated alias: a malformed signal is a :class:`microgrip.errors.SettingError`.
+SignalError = SettingError
 
 
 @register_jitable
@@ -333,32 +332,3 @@ class Replay(Signal):
 
     def spec(self):
         return _table(self.times, self.values)
-
-
-def read_torque_csv(path: str | Path) -> tuple[Replay, Replay]:
-    """Read a recorded torque file with columns ``t`` (s), ``tau2``, ``tau4`` (N m).
-
-    Returns
-    -------
-    (Replay, Replay)
-        tau2 and tau4 as replayable signals.
-
-    Raises
-    ------
-    SignalError
-        If the file is missing, not CSV, lacks a column, holds NaN or a non-increasing time axis.
-    """
-    from .tables import read_csv
-
-    df = read_csv(path, ("t", "tau2", "tau4"), "a torque file", SignalError)
-    cols = {}
-    for c in ("t", "tau2", "tau4"):
-        col = pd.to_numeric(df[c], errors="coerce").to_numpy(float)
-        if not np.isfinite(col).all():
-            row = int(np.argmax(~np.isfinite(col)))
-            raise SignalError(f"{path}: column {c} has a non-numeric, NaN or infinite value at data row {row + 1}")
-        cols[c] = col
-    try:
-        return (Replay(tuple(cols["t"]), tuple(cols["tau2"])), Replay(tuple(cols["t"]), tuple(cols["tau4"])))
-    except SignalError as exc:
-        raise SignalError(f"{path}: {exc}") from None

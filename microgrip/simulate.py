@@ -31,11 +31,17 @@ from .dynamics import accelerations_core
 from .measure import Noise, apply_noise
 from .params import GripperParams, ParameterError, Tissue, TissueSchedule
 
-__all__ = ["simulate", "ENGINES", "COLUMNS", "STATE_SCALE", "DEFAULT_RTOL"]
+__all__ = ["simulate", "ENGINES", "COLUMNS", "SENSOR_DERIVATIVE_COLUMNS", "STATE_SCALE", "DEFAULT_RTOL"]
 
 ENGINES = ("fast", "control")
-COLUMNS = ("t", "theta2", "theta4", "theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot",
-           "tau2", "tau4", "u", "u_dot", "force", "c_true", "k_true")
+#: What a sensor reports (noisy when ``noise`` says so) followed by the truth, suffixed ``_true``:
+#: the noise-free angles, rates (rad/s), accelerations (rad/s^2), deformation u (m), its rate
+#: (m/s), the force on the sample (N, tension positive) and the tissue (c N s/m, k N/m).
+COLUMNS = ("t", "theta2", "theta4", "tau2", "tau4", "theta2_true", "theta4_true", "theta2_dot_true",
+           "theta4_dot_true", "theta2_ddot_true", "theta4_ddot_true", "u_true", "u_dot_true", "force_true",
+           "c_true", "k_true")
+#: Columns added with ``rate_sensor=True``: rates and accelerations as an ideal sensor reports them.
+SENSOR_DERIVATIVE_COLUMNS = ("theta2_dot", "theta4_dot", "theta2_ddot", "theta4_ddot")
 #: Typical magnitude of each state, atol = rtol * scale: theta2, theta4 (rad), their rates (rad/s),
 #: the controller's integrator (N m), filtered theta4 (rad) and its rate (rad/s).
 STATE_SCALE = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])
@@ -104,8 +110,8 @@ def _integrate_control(seg_times, x0, sys, mode, tis, rtol):
 
 def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | None = None, *,
              gripper: GripperParams | None = None, duration: float = 10.0, rate: float = 10_000.0,
-             engine: str = "fast", noise: Noise | None = None, initial_state=None, rtol: float | None = None,
-             progress: bool = False) -> pd.DataFrame:
+             engine: str = "fast", noise: Noise | None = None, rate_sensor: bool = False, initial_state=None,
+             rtol: float | None = None, progress: bool = False) -> pd.DataFrame:
     """Simulate the gripper pinching a sample and return the measurement table.
 
     Parameters
@@ -124,7 +130,11 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
         Integration engine (see module docstring); both give the same trajectory to ~1e-7.
     noise : Noise, optional
         Measurement noise on theta2, theta4 (and optionally tau2, tau4); the clean values are
-        kept in ``<channel>_true`` columns.
+        always in the ``<channel>_true`` columns.
+    rate_sensor : bool
+        Also report the jaw rates and accelerations as measured columns ``theta*_dot``,
+        ``theta*_ddot`` (an ideal, noise-free sensor: the paper's assumption). Off by default: a
+        real gripper measures angles only, and estimators must not use the truth unasked.
     initial_state : array_like, optional
         (theta2, theta4 rad, theta2_dot, theta4_dot rad/s); the neutral configuration at rest by
         default.
@@ -137,7 +147,8 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
     Returns
     -------
     pandas.DataFrame
-        Columns :data:`COLUMNS` (SI units), plus ``<channel>_true`` for noisy channels.
+        Columns :data:`COLUMNS` (SI units), plus :data:`SENSOR_DERIVATIVE_COLUMNS` with
+        ``rate_sensor``, plus ``tau*_true`` when torques are noisy.
         ``df.attrs`` holds ``engine``, ``controller`` and, under the safe grip, ``grip``: whether
         th4_ref was reached, or why not (:func:`microgrip.controller.grip_status`).
     """
@@ -184,10 +195,10 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
     bar.close()
     if not np.isfinite(states).all():
         raise RuntimeError("simulation produced non-finite states: check the parameters")
-    return _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise)
+    return _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise, bool(rate_sensor))
 
 
-def _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise) -> pd.DataFrame:
+def _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise, rate_sensor) -> pd.DataFrame:
     th2, th4, w2, w4, z, th4f, th4f_dot = states.T
     gp = g.as_array()
     a_val, b_val = sig_a(t), sig_b(t)
@@ -202,10 +213,13 @@ def _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise) -> p
     if mode == 1:
         attrs["grip"] = grip_status(ctrl, t, th4, raw, u)
     df = pd.DataFrame({
-        "t": t, "theta2": th2, "theta4": th4, "theta2_dot": w2, "theta4_dot": w4,
-        "theta2_ddot": a2, "theta4_ddot": a4, "tau2": tau2, "tau4": tau4, "u": u, "u_dot": ud,
-        "force": f, "c_true": c_true, "k_true": k_true,
+        "t": t, "theta2": th2, "theta4": th4, "tau2": tau2, "tau4": tau4,
+        "theta2_true": th2, "theta4_true": th4, "theta2_dot_true": w2, "theta4_dot_true": w4,
+        "theta2_ddot_true": a2, "theta4_ddot_true": a4, "u_true": u, "u_dot_true": ud, "force_true": f,
+        "c_true": c_true, "k_true": k_true,
     })
+    if rate_sensor:
+        df = df.assign(theta2_dot=w2, theta4_dot=w4, theta2_ddot=a2, theta4_ddot=a4)
     df = apply_noise(df, noise)
     df.attrs.update(attrs)
     return df

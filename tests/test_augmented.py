@@ -9,7 +9,7 @@ import scipy.integrate
 
 from estimators import create
 from estimators.augmented import AugmentedEKF, AugmentedUKF, radau_step
-from estimators.base import Context, EstimatorError, Sample
+from estimators.base import Context, EstimatorError
 from microgrip.controller import OpenLoop
 from microgrip.dynamics import accelerations_core
 from microgrip.measure import Noise
@@ -21,7 +21,7 @@ TISSUE = Tissue(3e-5, 8e-4)
 CTRL = OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10))
 G = GripperParams()
 GP = G.as_array()
-STATES = ["theta2", "theta4", "theta2_dot", "theta4_dot"]
+STATES = ["theta2_true", "theta4_true", "theta2_dot_true", "theta4_dot_true"]
 # jaw-state scales of the step tests: rad, rad, rad/s, rad/s (the filters' own: sigma, sigma omega)
 SCALE = np.array([1e-6, 1e-6, 4.9e-3, 4.9e-3])
 
@@ -32,7 +32,7 @@ def feed(est, df, n=None):
     t = df["t"].to_numpy()
     est.reset(Context(gripper=G, dt=1e-4, theta0=(th[0, 0], th[0, 1])))
     for i in range(len(t) if n is None else n):
-        est.update(Sample(t[i], th[i].copy(), tau[i].copy()))
+        est.update(t[i], th[i].copy(), tau[i].copy())
     return est
 
 
@@ -158,7 +158,7 @@ def test_covariance_is_delta_method_of_log_covariance(noisy_runs):
 # --- protocol --------------------------------------------------------------------------------
 def test_registered_and_configurable():
     assert isinstance(create("ekf"), AugmentedEKF) and isinstance(create("ukf"), AugmentedUKF)
-    assert AugmentedEKF.uses_regressors is False and AugmentedUKF.uses_regressors is False
+    assert AugmentedEKF.kind == AugmentedUKF.kind == "state"
     u = create("ukf", sigma_theta=(1e-6, 1e-7), alpha=0.8)
     assert u.settings["sigma_theta"] == (1e-6, 1e-7) and u.settings["alpha"] == 0.8
 
@@ -202,9 +202,9 @@ def test_state_handling(cls, clean):
     assert np.all(est.estimate > 0)  # read-outs are copies
     feed(est, clean, n=200)
     with pytest.raises(EstimatorError, match="increase"):
-        est.update(Sample(0.0, np.zeros(2), np.zeros(2)))
+        est.update(0.0, np.zeros(2), np.zeros(2))
     with pytest.raises(EstimatorError, match="theta"):
-        est.update(Sample(1.0, np.array([np.nan, 0.0]), np.zeros(2)))
+        est.update(1.0, np.array([np.nan, 0.0]), np.zeros(2))
 
 
 @pytest.mark.parametrize("cls", [AugmentedEKF, AugmentedUKF])
@@ -213,9 +213,9 @@ def test_pickle_mid_run_continues_identically(cls, clean):
     b = pickle.loads(pickle.dumps(a))
     rows = clean.iloc[300:400]
     for r in rows.itertuples():
-        s = Sample(r.t, np.array([r.theta2, r.theta4]), np.array([r.tau2, r.tau4]))
-        a.update(s)
-        b.update(s)
+        s = (r.t, np.array([r.theta2, r.theta4]), np.array([r.tau2, r.tau4]))
+        a.update(*s)
+        b.update(*s)
     np.testing.assert_array_equal(a.estimate, b.estimate)
     np.testing.assert_array_equal(a.covariance, b.covariance)
     c = a.clone()

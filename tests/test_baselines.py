@@ -4,11 +4,11 @@ import math
 
 import numpy as np
 import pytest
-from conftest import motion_then_rest
+from conftest import motion_then_rest, record
 
 from estimators import Context, EstimatorError
 from estimators.baselines import StaticStiffness
-from estimators.runner import run
+from estimators.runner import run as run_estimator
 from microgrip.params import GripperParams, Tissue
 
 TISSUE = Tissue(3e-5, 8e-4)
@@ -16,7 +16,12 @@ TISSUE = Tissue(3e-5, 8e-4)
 
 @pytest.fixture(scope="module")
 def moving_then_rest():
-    return motion_then_rest(TISSUE, 0.3, 0.3)
+    a, b = motion_then_rest(TISSUE, 0.3, 0.3)
+    return record(a), record(b)
+
+
+def run(est, rec):
+    return run_estimator(est, rec, derivatives="measured")
 
 
 def test_static_k_at_rest(moving_then_rest):
@@ -43,9 +48,9 @@ def test_matches_the_safe_grip_formula(moving_then_rest):
 
     _, both = moving_then_rest
     g = GripperParams()
-    last = both.iloc[-1]
-    ch = chain(last["theta2"], last["theta4"], g)
-    k_formula = (g.k4 * last["theta4"] - last["tau4"]) / (ch.s4 * ch.u)
+    th2, th4 = both.theta[-1]
+    ch = chain(th2, th4, g)
+    k_formula = (g.k4 * th4 - both.tau[-1, 1]) / (ch.s4 * ch.u)
     h = run(StaticStiffness(window_s=0.01), both)
     assert h["k"].iloc[-1] == pytest.approx(float(k_formula), rel=1e-5)
 

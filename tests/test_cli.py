@@ -4,29 +4,30 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from benchmarks.reproduce import ReproduceSettings, reproduce
 from microgrip.cli import main
-from microgrip.reproduce import ReproduceSettings, reproduce
 
 
 @pytest.fixture(scope="module")
 def measured(tmp_path_factory):
     path = tmp_path_factory.mktemp("cli") / "sim.csv"
     assert main(["simulate", "--c", "3e-5", "--k", "8e-4", "--controller", "open-loop", "--input", "multisine",
-                 "--duration", "0.5", "--quiet", "--out", str(path)]) == 0
+                 "--duration", "0.5", "--rate-sensor", "--quiet", "--out", str(path)]) == 0
     return path
 
 
 def test_simulate_writes_the_schema(measured):
     df = pd.read_csv(measured)
-    assert list(df.columns[:5]) == ["t", "theta2", "theta4", "theta2_dot", "theta4_dot"]
+    assert list(df.columns[:5]) == ["t", "theta2", "theta4", "tau2", "tau4"]
+    assert {"theta2_dot", "theta2_ddot", "theta2_dot_true", "u_true", "force_true"} <= set(df.columns)
     assert len(df) == 5001 and df.c_true.iloc[0] == 3e-5
 
 
 def test_estimate_rls_recovers_the_tissue_from_exact_states(measured, tmp_path, capsys):
     out = tmp_path / "est.csv"
-    assert main(["estimate", str(measured), "--method", "rls", "--out", str(out)]) == 0
+    assert main(["estimate", str(measured), "--method", "rls", "--derivatives", "measured", "--out", str(out)]) == 0
     est = pd.read_csv(out)
-    assert list(est.columns) == ["t", "c", "k", "c_std", "k_std"]
+    assert list(est.columns)[:5] == ["t", "c", "k", "c_std", "k_std"]
     assert est.c.iloc[-1] == pytest.approx(3e-5, rel=1e-6) and est.k.iloc[-1] == pytest.approx(8e-4, rel=1e-6)
     assert "rls: c = " in capsys.readouterr().out
 

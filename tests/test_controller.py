@@ -33,7 +33,7 @@ def test_safe_grip_reports_case_2_as_not_held(grips):
 def test_compression_guard_and_torque_limit_are_respected():
     sg = SafeGrip(th4_ref=-5e-5, u_min=-10e-6)
     df = simulate(paper_case(3), sg, duration=3.0, rate=1000)
-    assert df.u.min() >= sg.u_min * 1.05
+    assert df.u_true.min() >= sg.u_min * 1.05
     assert df.attrs["grip"]["status"] == "unreachable"
     assert "compression" in df.attrs["grip"]["reason"]
     sg = SafeGrip(th4_ref=-5e-5, tau_max=1e-10)

@@ -30,7 +30,7 @@ def test_passivity_stored_energy_never_increases_with_zero_torque():
     tis = paper_case(1)
     df = simulate(tis, OpenLoop(Zero(), Zero()), duration=0.05, rate=50_000,
                   initial_state=(-1e-3, 2e-4, 0.5, -0.2))
-    e = stored_energy(df.theta2, df.theta4, df.theta2_dot, df.theta4_dot, tis).to_numpy()
+    e = stored_energy(df.theta2, df.theta4, df.theta2_dot_true, df.theta4_dot_true, tis).to_numpy()
     assert e[-1] < 0.1 * e[0]
     assert np.max(np.diff(e)) <= 1e-7 * e[0]  # integration error only, no energy created
 
@@ -47,9 +47,9 @@ def test_static_stiffness_relation_at_steady_state(case):
     tis = paper_case(case)
     df = simulate(tis, OpenLoop(Constant(-3e-10), Zero()), duration=1.5, rate=2000)
     end = df.iloc[-1]
-    assert abs(end.theta2_dot) < 1e-9 and abs(end.theta4_dot) < 1e-9  # at rest (rad/s)
+    assert abs(end.theta2_dot_true) < 1e-9 and abs(end.theta4_dot_true) < 1e-9  # at rest (rad/s)
     s4 = chain(end.theta2, end.theta4).s4
-    k_est = GripperParams().k4 * end.theta4 / (s4 * end.u)
+    k_est = GripperParams().k4 * end.theta4 / (s4 * end.u_true)
     assert k_est == pytest.approx(tis.k, rel=1e-6)
     # independent check: solve the static equations directly
     def residual(th):

@@ -2,20 +2,16 @@
 
 import numpy as np
 import pytest
+from conftest import record
 
-from estimators import Context, EstimatorError, Sample
+from estimators import Context, EstimatorError
 from estimators.kalman import KalmanRLS
 from estimators.rls import ForgettingFactorRLS
 from estimators.runner import run
 from microgrip.controller import OpenLoop
 from microgrip.measure import Noise
 from microgrip.params import GripperParams, Tissue, paper_case
-from microgrip.regressors import (
-    DERIVATIVE_COLUMNS,
-    Differentiator,
-    build_regression,
-    effective_noise_variance,
-)
+from microgrip.regressors import Differentiator, build_regression, effective_noise_variance
 from microgrip.signals import Multisine
 from microgrip.simulate import simulate
 
@@ -25,14 +21,15 @@ CTX = Context(GripperParams(), 1e-4)
 
 @pytest.fixture(scope="module")
 def exact():
-    return build_regression(simulate(paper_case(1), CTRL, duration=0.3), joints="both")
+    rec = record(simulate(paper_case(1), CTRL, duration=0.3, rate_sensor=True))
+    return build_regression(rec, joints="both", derivatives="measured")
 
 
 def _loop(est, reg, n=None):
     est.reset(CTX)
     out = []
     for i in range(len(reg.t) if n is None else n):
-        est.update(Sample(reg.t[i], np.zeros(2), np.zeros(2), reg.y[i], reg.phi[i]))
+        est.update(reg.y[i], reg.phi[i])
         out.append((est.estimate, est.covariance, est.residual))
     return out
 
@@ -81,8 +78,7 @@ TRUTH = np.array([TISSUE.c, TISSUE.k])
 
 @pytest.fixture(scope="module")
 def noisy():
-    df = simulate(TISSUE, CTRL, duration=4.0, noise=Noise.angles(40, seed=0))
-    return df.drop(columns=list(DERIVATIVE_COLUMNS))
+    return record(simulate(TISSUE, CTRL, duration=4.0, noise=Noise.angles(40, seed=0)))
 
 
 def test_realistic_accuracy_and_honest_sigma(noisy):

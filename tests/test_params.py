@@ -2,6 +2,7 @@ import math
 
 import pytest
 
+from microgrip.errors import InputError
 from microgrip.params import (
     PAPER_CASES,
     GripperParams,
@@ -59,10 +60,17 @@ def test_toml_round_trip_and_errors(tmp_path):
     g, t = load_toml(f)
     assert g.l == 1.5e-3 and g.d == GripperParams().d and t == Tissue(1e-5, 1e-3)
     f.write_text("[gripper]\nlength = 1.5e-3\n")
-    with pytest.raises(ParameterError, match="unknown key"):
+    with pytest.raises(InputError, match="unknown key"):
         load_toml(f)
     f.write_text("[gripper\n")
-    with pytest.raises(ParameterError, match="not valid TOML"):
+    with pytest.raises(InputError, match="not valid TOML"):
         load_toml(f)
-    with pytest.raises(ParameterError, match="no such file"):
+    with pytest.raises(InputError, match="no such file"):
         load_toml(tmp_path / "missing.toml")
+    for text, needle in (("gripper = 5\n", "must be a table"), ("[tissue]\nc = 1e-5\n", "lacks k"),
+                         ("[tissue]\nc = -1.0\nk = 1.0\n", "Tissue.c"), ("[gripper]\nd = 'x'\n", "number")):
+        f.write_text(text)
+        with pytest.raises(InputError, match=needle):
+            load_toml(f)
+    with pytest.raises(InputError, match="folder"):
+        load_toml(tmp_path)

@@ -3,20 +3,12 @@
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import record
 
 from microgrip.controller import OpenLoop
+from microgrip.errors import NotIdentifiableError, SettingError
 from microgrip.params import GripperParams, Tissue
-from microgrip.regressors import (
-    DERIVATIVE_COLUMNS,
-    Differentiator,
-    MissingColumnError,
-    NonFiniteDataError,
-    RegressorError,
-    TimeAxisError,
-    build_regression,
-    effective_noise_variance,
-    regressors,
-)
+from microgrip.regressors import Differentiator, build_regression, effective_noise_variance, held_torque
 from microgrip.signals import Multisine
 from microgrip.simulate import simulate
 
@@ -26,7 +18,14 @@ TRUTH = np.array([TISSUE.c, TISSUE.k])
 
 @pytest.fixture(scope="module")
 def clean():
-    return simulate(TISSUE, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10)), duration=0.6)
+    df = simulate(TISSUE, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10)), duration=0.6,
+                  rate_sensor=True)
+    return record(df)
+
+
+def regressors(rec, joints="both", derivatives="measured", **kw):
+    reg = build_regression(rec, joints=joints, derivatives=derivatives, **kw)
+    return reg.y, reg.phi
 
 
 def _ls(y, phi):
@@ -35,7 +34,7 @@ def _ls(y, phi):
 
 def test_exact_states_satisfy_the_regression(clean):
     y, phi = regressors(clean, joints="both")
-    assert y.shape == (len(clean), 2) and phi.shape == (len(clean), 2, 2)
+    assert y.shape == (clean.n, 2) and phi.shape == (clean.n, 2, 2)
     pred = phi @ TRUTH
     assert np.max(np.abs(pred - y)) <= 1e-9 * np.max(np.abs(y))
 
@@ -44,7 +43,7 @@ def test_joint_rows_match_the_stack(clean):
     y, phi = regressors(clean, joints="both")
     for j, row in (("1", 0), ("2", 1)):
         yj, pj = regressors(clean, joints=j)
-        assert yj.shape == (len(clean), 1) and pj.shape == (len(clean), 1, 2)
+        assert yj.shape == (clean.n, 1) and pj.shape == (clean.n, 1, 2)
         np.testing.assert_array_equal(yj[:, 0], y[:, row])
         np.testing.assert_array_equal(pj[:, 0], phi[:, row])
 
@@ -58,7 +57,7 @@ def test_joint_signs_follow_the_model(clean):
 
 def test_derived_regression_is_consistent_on_clean_data(clean):
     # the same filter on every term: a clean record fits the truth to ~1e-4 relative
-    reg = build_regression(clean.drop(columns=list(DERIVATIVE_COLUMNS)), joints="2")
+    reg = build_regression(clean, joints="2")
     assert reg.derived
     w = _ls(reg.y, reg.phi)
     np.testing.assert_allclose(w, TRUTH, rtol=1e-3)
@@ -72,7 +71,7 @@ def test_independent_savgol_fits_would_bias_c(clean):
     from microgrip.kinematics import chain, deformation_rate
 
     g, dt, n = GripperParams(), 1e-4, 81
-    th = clean[["theta2", "theta4"]].to_numpy()
+    th = clean.theta
     sm = ss.savgol_filter(th, n, 3, axis=0)
     w = ss.savgol_filter(th, n, 3, deriv=1, delta=dt, axis=0)
     a = ss.savgol_filter(th, n, 3, deriv=2, delta=dt, axis=0)
@@ -81,8 +80,7 @@ def test_independent_savgol_fits_would_bias_c(clean):
     y = (g.I4 * a[:, 1] + g.c4 * w[:, 1] + g.k4 * sm[:, 1])[n:-n]
     phi = np.column_stack([ch.s4 * ud, ch.s4 * ch.u])[n:-n]
     naive = np.linalg.lstsq(phi, y, rcond=None)[0]
-    reg = build_regression(clean.drop(columns=list(DERIVATIVE_COLUMNS)), joints="2",
-                           differentiator=Differentiator(n * dt, 3))
+    reg = build_regression(clean, joints="2", differentiator=Differentiator(n * dt, 3))
     good = _ls(reg.y, reg.phi)
     assert abs(good[0] / TISSUE.c - 1) < 0.1 * abs(naive[0] / TISSUE.c - 1)
 
@@ -105,10 +103,10 @@ def test_differentiator_window_and_validation():
     assert Differentiator(0.004, 3).window_samples(1e-4) % 2 == 1
     assert Differentiator(1e-9, 3).window_samples(1e-4) >= 5
     for bad in (0.0, -1.0, float("nan"), "5ms", True):
-        with pytest.raises(RegressorError, match="window_s"):
+        with pytest.raises(SettingError, match="window_s"):
             Differentiator(bad)
     for bad in (-1, 9, 2.5):
-        with pytest.raises(RegressorError, match="polyorder"):
+        with pytest.raises(SettingError, match="polyorder"):
             Differentiator(0.005, bad)
 
 
@@ -116,52 +114,33 @@ def test_derived_rows_drop_one_sided_edges(clean):
     d = Differentiator()
     reg = build_regression(clean, differentiator=d)
     m = d.margin(1e-4)
-    assert len(reg.t) == len(clean) - 2 * m
-    np.testing.assert_array_equal(reg.index, np.arange(m, len(clean) - m))
-    assert reg.t[0] == clean["t"].iloc[m]
+    assert len(reg.t) == clean.n - 2 * m
+    np.testing.assert_array_equal(reg.index, np.arange(m, clean.n - m))
+    assert reg.t[0] == clean.t[m]
 
 
 def _measurements(n=200):
     t = np.arange(n) * 1e-4
-    return pd.DataFrame({"t": t, "theta2": 1e-4 * np.sin(50 * t), "theta4": -1e-6 * np.sin(50 * t),
-                         "tau2": 1e-10 * np.cos(50 * t), "tau4": 0.0 * t})
+    return record(pd.DataFrame({"t": t, "theta2": 1e-4 * np.sin(50 * t), "theta4": -1e-6 * np.sin(50 * t),
+                                "tau2": 1e-10 * np.cos(50 * t), "tau4": 0.0 * t}))
 
 
-def test_missing_column_is_named():
-    with pytest.raises(MissingColumnError, match="tau4"):
-        regressors(_measurements().drop(columns=["tau4"]))
-
-
-def test_nan_is_located():
-    df = _measurements()
-    df.loc[17, "theta2"] = np.nan
-    with pytest.raises(NonFiniteDataError, match="theta2.*row 17"):
-        regressors(df)
-
-
-def test_time_axis_errors():
-    df = _measurements()
-    df.loc[10, "t"] = df.loc[9, "t"]
-    with pytest.raises(TimeAxisError, match="increase strictly"):
-        regressors(df)
-    df = _measurements()
-    df.loc[50:, "t"] += 3e-5
-    with pytest.raises(TimeAxisError, match="evenly sampled"):
-        regressors(df)
-    with pytest.raises(TimeAxisError, match="window"):
-        regressors(_measurements(20))
+def test_too_short_for_the_window():
+    with pytest.raises(NotIdentifiableError, match="window"):
+        build_regression(_measurements(20))
 
 
 def test_bad_joints():
-    with pytest.raises(RegressorError, match="joints"):
-        regressors(_measurements(), joints="3")
+    with pytest.raises(SettingError, match="joints"):
+        build_regression(_measurements(), joints="3")
 
 
-def test_inputs_not_mutated(clean):
-    before = clean.copy(deep=True)
-    regressors(clean)
-    regressors(clean.drop(columns=list(DERIVATIVE_COLUMNS)))
-    pd.testing.assert_frame_equal(clean, before)
+def test_held_torque_is_the_staircase_local_average():
+    tau = np.column_stack([np.arange(5.0), np.zeros(5)])
+    np.testing.assert_array_equal(held_torque(tau, "zoh")[:, 0], [0.0, 0.5, 1.5, 2.5, 3.5])
+    np.testing.assert_array_equal(held_torque(tau, "cubic"), tau)
+    with pytest.raises(SettingError, match="hold"):
+        held_torque(tau, "spline")
 
 
 def test_effective_noise_variance_white_and_correlated():

@@ -4,8 +4,9 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import record
 
-from estimators import Context, EstimatorError, Sample, create
+from estimators import Context, EstimatorError, create
 from estimators.rls import ForgettingFactorRLS
 from microgrip.controller import OpenLoop
 from microgrip.params import GripperParams, paper_case
@@ -76,7 +77,7 @@ def test_batch_equals_looping_update(guard, joints):
     b = _fresh(lam=0.98, windup_guard=guard, joints=joints)
     res = a.run_batch(Y, Phi)
     for i in range(len(Y)):
-        b.update(Sample(i * 1e-4, np.zeros(2), np.zeros(2), Y[i], Phi[i]))
+        b.update(Y[i], Phi[i])
         np.testing.assert_allclose(b.estimate, res.estimate[i], rtol=1e-12, atol=0)
         np.testing.assert_allclose(b.covariance, res.covariance[i], rtol=1e-12, atol=0)
         np.testing.assert_allclose(b.residual, res.residual[i], rtol=1e-12, atol=0)
@@ -136,12 +137,12 @@ def test_windup_guard_bounds_p_when_excitation_is_lost():
 @pytest.fixture(scope="module")
 def paper1():
     ctrl = OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10))
-    return simulate(paper_case(1), ctrl, duration=2.0)
+    return record(simulate(paper_case(1), ctrl, duration=2.0, rate_sensor=True))
 
 
 def test_paper_case_1_reproduction(paper1):
     tis = paper_case(1)
-    reg = build_regression(paper1, joints="both")
+    reg = build_regression(paper1, joints="both", derivatives="measured")
     est = ForgettingFactorRLS.paper()
     est.reset(CTX)
     res = est.run_batch(reg.y, reg.phi)
@@ -185,8 +186,8 @@ def test_state_is_read_only_and_picklable():
 def test_bad_samples_are_rejected():
     e = _fresh(joints="both")
     with pytest.raises(EstimatorError, match="shape"):
-        e.update(Sample(0.0, np.zeros(2), np.zeros(2), np.zeros(1), np.zeros((1, 2))))
+        e.update(np.zeros(1), np.zeros((1, 2)))
     with pytest.raises(EstimatorError, match="NaN"):
-        e.update(Sample(0.0, np.zeros(2), np.zeros(2), np.array([np.nan, 0.0]), np.zeros((2, 2))))
-    with pytest.raises(EstimatorError, match="y and phi"):
-        e.update(Sample(0.0, np.zeros(2), np.zeros(2)))
+        e.update(np.array([np.nan, 0.0]), np.zeros((2, 2)))
+    with pytest.raises(EstimatorError, match="numeric"):
+        e.update("y", np.zeros((2, 2)))

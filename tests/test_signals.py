@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from microgrip.signals import PRBS, Chirp, Multisine, Ramp, Replay, SignalError, Sine, Step, read_torque_csv
+from microgrip.signals import PRBS, Chirp, Multisine, Ramp, Replay, SignalError, Sine, Step
 
 
 def test_sine_step_ramp_values():
@@ -46,20 +46,3 @@ def test_replay_interpolates_linearly_and_rejects_bad_axes():
         Replay((0.0, 1.0, 1.0), (0, 1, 2))
 
 
-def test_read_torque_csv_errors(tmp_path):
-    f = tmp_path / "tq.csv"
-    f.write_text("t,tau2,tau4\n0,0,0\n0.001,1e-10,0\n")
-    tau2, tau4 = read_torque_csv(f)
-    assert tau2(0.0005) == pytest.approx(5e-11)
-    f.write_text("t,tau2\n0,0\n")
-    with pytest.raises(SignalError, match="missing column"):
-        read_torque_csv(f)
-    f.write_text("t,tau2,tau4\n0,0,0\n0.001,nan,0\n")
-    with pytest.raises(SignalError, match="NaN"):
-        read_torque_csv(f)
-    f.write_text("t,tau2,tau4\n0,0,0\n0,1,0\n")
-    with pytest.raises(SignalError, match="increase"):
-        read_torque_csv(f)
-    f.write_bytes(b"\x00\x01\x02binary")
-    with pytest.raises(SignalError):
-        read_torque_csv(f)

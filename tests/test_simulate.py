@@ -6,7 +6,7 @@ from microgrip.controller import OpenLoop, SafeGrip
 from microgrip.measure import ChannelNoise, Noise
 from microgrip.params import ParameterError, TissueSchedule, paper_case
 from microgrip.signals import Multisine, Sine
-from microgrip.simulate import COLUMNS, simulate
+from microgrip.simulate import COLUMNS, SENSOR_DERIVATIVE_COLUMNS, simulate
 
 
 @pytest.mark.parametrize("case", [1, 2, 3])
@@ -33,9 +33,11 @@ def test_schema_units_and_consistency():
     df = simulate(paper_case(1), duration=0.01, rate=5000)
     assert tuple(df.columns) == COLUMNS
     assert len(df) == 51 and df.t.iloc[-1] == pytest.approx(0.01)
+    assert not set(SENSOR_DERIVATIVE_COLUMNS) & set(df.columns)  # no rate sensor unless asked
+    assert set(SENSOR_DERIVATIVE_COLUMNS) <= set(simulate(paper_case(1), duration=0.01, rate_sensor=True).columns)
     # derivative columns are consistent with the angles
-    np.testing.assert_allclose(np.gradient(df.theta2, df.t)[5:-5], df.theta2_dot[5:-5],
-                               atol=0.02 * df.theta2_dot.abs().max())
+    np.testing.assert_allclose(np.gradient(df.theta2, df.t)[5:-5], df.theta2_dot_true[5:-5],
+                               atol=0.02 * df.theta2_dot_true.abs().max())
 
 
 def test_noise_snr_is_relative_to_channel_rms_and_seeded():
@@ -51,7 +53,7 @@ def test_noise_snr_is_relative_to_channel_rms_and_seeded():
     assert np.std(e) == pytest.approx(rms * 1e-2, rel=0.05)
     sig = simulate(paper_case(1), duration=0.05, noise=Noise(tau2=ChannelNoise(sigma=1e-12), seed=1))
     assert np.std(sig.tau2 - sig.tau2_true) == pytest.approx(1e-12, rel=0.1)
-    assert "theta2_true" not in sig.columns
+    np.testing.assert_array_equal(sig.theta2, sig.theta2_true)  # exact angles: truth == measurement
 
 
 @pytest.mark.parametrize("kwargs,match", [

@@ -1,6 +1,6 @@
 """The paper's numerical experiment (section 5), end to end.
 
-Three samples, 10 s each, exact states and accelerations (as the paper assumes), the paper's
+Three samples, 10 s each, exact states and accelerations (as the paper assumes: an ideal rate sensor), the paper's
 estimator settings (lambda = 0.99, P0 = 1e20 I, w0 = (1e-9, 1e-7)), and the paper's figure of merit:
 the largest estimation error over t in [5, 10] s, against ~1e-14 (c) and ~1e-13 (k).
 
@@ -17,10 +17,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .controller import SafeGrip
-from .params import PAPER_CASES, GripperParams
-from .signals import Multisine
-from .simulate import simulate
+from microgrip.controller import SafeGrip
+from microgrip.params import PAPER_CASES, GripperParams
+from microgrip.records import record_from_frame, write_csv
+from microgrip.signals import Multisine
+from microgrip.simulate import simulate
 
 __all__ = ["PAPER_ERRORS", "ReproduceSettings", "reproduce", "paper_estimator"]
 
@@ -63,6 +64,7 @@ def reproduce(out_dir: str | Path | None = None, methods=("rls", "kf"),
     pandas.DataFrame
         One row per (case, method), columns :data:`COLUMNS`; errors in N s/m (c) and N/m (k).
     """
+    from estimators.calibration import calibrate
     from estimators.runner import run
 
     s = settings or ReproduceSettings()
@@ -70,9 +72,11 @@ def reproduce(out_dir: str | Path | None = None, methods=("rls", "kf"),
     rows, curves = [], {}
     for case, tissue in PAPER_CASES.items():
         data = simulate(tissue, SafeGrip(excitation=s.excitation), duration=s.duration, rate=s.rate,
-                        progress=progress)
+                        rate_sensor=True, progress=progress)
+        record = record_from_frame(data, gripper=gripper, source=f"paper case {case}")
+        cal = calibrate(record, gripper, hold="cubic")
         for method in methods:
-            hist = run(paper_estimator(method), data, gripper)
+            hist = run(paper_estimator(method), record, gripper, calibration=cal, derivatives="measured")
             win = (hist.t >= s.window[0]) & (hist.t <= s.window[1])
             err_c = float(np.max(np.abs(hist.c[win] - tissue.c)))
             err_k = float(np.max(np.abs(hist.k[win] - tissue.k)))
@@ -84,10 +88,8 @@ def reproduce(out_dir: str | Path | None = None, methods=("rls", "kf"),
             curves[case, method] = hist
     table = pd.DataFrame(rows, columns=COLUMNS)
     if out_dir is not None:
-        from .cli import write_csv_atomic
-
         out = Path(out_dir)
-        write_csv_atomic(table, out / "reproduce.csv")
+        write_csv(table, out / "reproduce.csv")
         if figures:
             for (case, method), hist in curves.items():
                 _figure(hist, PAPER_CASES[case], case, method, s.window, out / f"case{case}_{method}.png")

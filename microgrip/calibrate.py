@@ -1,0 +1,110 @@
+"""Self-calibration: what a record says about its own sensor, torque hold and sample rate.
+
+:class:`Calibration` is the one object every estimator's defaults come from (a setting left at
+``None`` is taken from it, see :class:`estimators.base.Context`). It is built in two stages:
+
+1. :func:`noise_floor` here, model-free: the angle noise of each channel from high-order
+   differences of the record. White noise of std sigma gives an m-th difference of std
+   ``sigma sqrt(C(2m, m))``; a band-limited signal at ``omega dt`` contributes
+   ``(2 sin(omega dt / 2))^m`` of its amplitude, which vanishes with m when the signal sits well
+   below Nyquist. The scale is robust (median absolute deviation, so a few jumps do not count) and
+   the smallest over m = 1..8 is kept (the signal can only add). Good to ~10 % at 10 kHz; at
+   2 kHz the jaw resonance (780 Hz) is near Nyquist and leaks in, so this is only the start.
+2. the output-error fit (``estimators.oe``) replaces it by the maximum-likelihood value, the RMS
+   of its angle residuals, and chooses the torque hold whose simulated angles fit best
+   (:func:`estimators.calibration.calibrate`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from types import MappingProxyType
+
+import numpy as np
+
+from .errors import SettingError
+from .records import Record
+from .validation import choice, number
+
+__all__ = ["Calibration", "HOLDS", "noise_floor"]
+
+#: How the torque moves between its samples: held (a DAC, a digital controller), linear, or the
+#: causal cubic through the last four samples (a smooth analog torque).
+HOLDS = ("zoh", "linear", "cubic")
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """What was inferred from a record (SI units).
+
+    Parameters
+    ----------
+    sigma_theta : (float, float)
+        Std of the white noise on theta2 and theta4, rad.
+    hold : {'zoh', 'linear', 'cubic'}
+        How the torques move between samples.
+    rate : float
+        Sample rate, Hz.
+    initial : tuple of float, optional
+        A first estimate of the tissue parameters (SI), e.g. the output-error fit's.
+    initial_cov : numpy.ndarray, optional
+        Its covariance (SI units squared).
+    how : Mapping[str, str]
+        How each value was obtained, for the report.
+    """
+
+    sigma_theta: tuple[float, float]
+    hold: str
+    rate: float
+    initial: tuple[float, ...] | None = None
+    initial_cov: np.ndarray | None = None
+    how: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        s = tuple(number("Calibration.sigma_theta", v, nonneg=True, unit="rad") for v in self.sigma_theta)
+        if len(s) != 2:
+            raise SettingError("Calibration.sigma_theta must be (theta2, theta4) noise stds in rad")
+        object.__setattr__(self, "sigma_theta", s)
+        choice("Calibration.hold", self.hold, HOLDS)
+        number("Calibration.rate", self.rate, positive=True, unit="Hz")
+        if self.initial is not None:
+            object.__setattr__(self, "initial", tuple(number("Calibration.initial", v) for v in self.initial))
+        if self.initial_cov is not None:
+            cov = np.array(self.initial_cov, dtype=float)
+            cov.setflags(write=False)
+            object.__setattr__(self, "initial_cov", cov)
+        object.__setattr__(self, "how", MappingProxyType(dict(self.how)))
+
+    def to_dict(self) -> dict:
+        """Plain values for the JSON sidecar."""
+        out = {"sigma_theta_rad": list(self.sigma_theta), "torque_hold": self.hold, "rate_hz": self.rate,
+               "how": dict(self.how)}
+        if self.initial is not None:
+            out["initial"] = list(self.initial)
+        return out
+
+
+def _diff_scale(x: np.ndarray, m: int) -> float:
+    d = np.diff(x, n=m)
+    if d.size < 8:
+        return math.inf
+    mad = float(np.median(np.abs(d - np.median(d))))
+    return 1.4826 * mad / math.sqrt(math.comb(2 * m, m))
+
+
+def noise_floor(record: Record, orders: range = range(1, 9)) -> tuple[float, float]:
+    """Model-free std of the white noise on theta2 and theta4, rad (see the module docstring).
+
+    Returns 0 for a channel whose differences vanish (noise-free, e.g. simulated, angles), down to
+    round-off.
+    """
+    out = []
+    for j in range(2):
+        x = record.theta[:, j]
+        est = min(_diff_scale(x, m) for m in orders)
+        scale = float(np.max(np.abs(x))) if x.size else 0.0
+        # below ~1e-13 of the signal it is round-off of the printed values, not a sensor
+        out.append(0.0 if not math.isfinite(est) or est <= 1e-13 * scale else est)
+    return out[0], out[1]

@@ -1,0 +1,120 @@
+"""``microgrip estimate``: estimate the sample's parameters from a measurement record.
+
+The record is calibrated first (angle noise, torque hold: :func:`estimators.calibration.calibrate`),
+every setting left out takes its calibrated default, and the answer comes with its standard
+deviation, the record's Cramér-Rao bound and an identifiability verdict.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import DivergedError, SettingError
+from ._common import key_value
+
+__all__ = ["add_parser", "run", "DEFAULT_METHOD", "IDENTIFIABLE_REL"]
+
+#: The method used when ``--method`` is not given (see the README: why).
+DEFAULT_METHOD = "kf"
+#: A parameter whose 1-sigma bound exceeds this fraction of its value is "not identifiable".
+IDENTIFIABLE_REL = 0.25
+_SHORTCUTS = {"lam": "lam", "p0": "p0", "q": "q", "r": "r", "sigma_theta": "sigma_theta"}
+
+
+def add_parser(sub) -> None:
+    e = sub.add_parser("estimate", help="estimate c and k from a measurement CSV")
+    e.add_argument("data", help="CSV with t, theta2, theta4, tau2, tau4 (SI units)")
+    e.add_argument("--method", default=None, help=f"estimator name (default {DEFAULT_METHOD}); see the README")
+    e.add_argument("--out", help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
+    e.add_argument("--gripper", help="TOML file with the gripper constants the estimator assumes")
+    e.add_argument("--derivatives", choices=("derive", "measured"), default="derive",
+                   help="regression methods: derive rates from the angles (default) or use the record's "
+                        "sensor columns theta*_dot, theta*_ddot")
+    e.add_argument("--torque-hold", choices=("auto", "zoh", "linear", "cubic"), default="auto",
+                   help="how the torques move between samples (default auto: inferred from the record)")
+    e.add_argument("--preset", choices=("paper",), help="the paper's settings (lambda 0.99, P0 1e20 I, ...)")
+    e.add_argument("--lam", help="forgetting factor (rls)")
+    e.add_argument("--p0", help="initial covariance scale (rls, kf)")
+    e.add_argument("--q", help="process noise (kf)")
+    e.add_argument("--r", help="measurement noise variance, (N m)^2 (kf)")
+    e.add_argument("--sigma-theta", help="angle noise std, rad (ekf, ukf, oe)")
+    e.add_argument("--set", action="append", metavar="NAME=VALUE", help="any other estimator setting")
+    e.add_argument("--quiet", action="store_true", help="only the result lines")
+    e.set_defaults(func=run)
+
+
+def _settings(args, method: str) -> dict:
+    import estimators
+
+    texts = {key: getattr(args, opt) for opt, key in _SHORTCUTS.items() if getattr(args, opt) is not None}
+    for key, text in key_value("--set", args.set).items():
+        if key in texts:
+            raise SettingError(f"setting {key} is given twice (as an option and with --set)")
+        texts[key] = text
+    return estimators.convert_settings(method, texts)
+
+
+def _fmt_pct(rel: float) -> str:
+    return f"{100 * rel:.2g} %" if math.isfinite(rel) else "inf"
+
+
+def run(args) -> int:
+    import estimators
+    from estimators.calibration import calibrate
+    from estimators.runner import run as run_estimator
+
+    from ..params import GripperParams, load_toml
+    from ..records import check_output, read_record, write_csv, write_json
+
+    method = args.method or DEFAULT_METHOD
+    estimators.get(method)  # an unknown method fails before any work
+    settings = _settings(args, method)
+    if args.preset == "paper":
+        from benchmarks.reproduce import paper_estimator
+
+        if settings:
+            raise SettingError("--preset paper fixes every setting: drop the other estimator options")
+        est = paper_estimator(method)
+    else:
+        est = estimators.create(method, **settings)
+    inputs = [p for p in (args.data, args.gripper) if p]
+    sidecar = None
+    if args.out:
+        check_output(args.out, inputs, "--out")
+        sidecar = Path(args.out).with_suffix(".json")
+        check_output(sidecar, inputs, "--out's sidecar")
+    gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
+    record = read_record(args.data, gripper=gripper)
+    cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
+    hist = run_estimator(est, record, gripper, calibration=cal, derivatives=args.derivatives)
+    names = est.param_names
+    if len(hist) == 0:
+        raise DivergedError(f"{method} produced no estimate from {args.data}")
+    last = hist.iloc[-1]
+    values = np.array([float(last[p]) for p in names])
+    stds = np.array([float(last[f"{p}_std"]) for p in names])
+    if not np.all(np.isfinite(values) | np.isnan(values)) or np.any(np.abs(values[np.isfinite(values)]) > 1e30):
+        raise DivergedError(f"{method} diverged on {args.data}: its estimate is not finite; no output written "
+                            "(try --method oe, or give the angle noise with --sigma-theta)")
+    cols = ["t", *names, *(f"{p}_std" for p in names)]
+    out = hist[cols]
+    if args.out:
+        write_csv(out, args.out, inputs=inputs, what="--out")
+        write_json({"record": str(args.data), "method": method, "settings": est.settings,
+                    "calibration": cal.to_dict(),
+                    "estimate": {p: float(v) for p, v in zip(names, values, strict=True)},
+                    "std": {p: float(s) for p, s in zip(names, stds, strict=True)}},
+                   sidecar, inputs=inputs, what="--out's sidecar")
+    if not args.quiet:
+        s2, s4 = cal.sigma_theta
+        print(f"calibration: angle noise {s2:.3g}, {s4:.3g} rad; torque hold {cal.hold}; {cal.rate:.6g} Hz")
+    units = {"c": "N s/m", "k": "N/m"}
+    parts = [f"{p} = {v:.6g} +- {s:.2g} {units.get(p, '')}".rstrip() for p, v, s in zip(names, values, stds,
+                                                                                         strict=True)]
+    print(f"{method}: " + ", ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
+    if args.out:
+        print(f"wrote {len(out)} rows to {args.out} and the calibration to {sidecar}")
+    return 0

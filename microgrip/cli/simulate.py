@@ -1,0 +1,107 @@
+"""``microgrip simulate``: simulate the gripper and write a measurement record (CSV)."""
+
+from __future__ import annotations
+
+from ..errors import SettingError
+from ._common import positive
+
+__all__ = ["add_parser", "run"]
+
+INPUTS = ("none", "step", "sine", "multisine", "chirp", "prbs")
+
+
+def add_parser(sub) -> None:
+    s = sub.add_parser("simulate", help="simulate the gripper and write a measurement CSV")
+    s.add_argument("--case", type=int, choices=(1, 2, 3), help="paper sample (default 1)")
+    s.add_argument("--c", type=positive("--c"), help="sample damping, N s/m")
+    s.add_argument("--k", type=positive("--k"), help="sample stiffness, N/m")
+    s.add_argument("--gripper", help="TOML file with [gripper] (and optionally [tissue])")
+    s.add_argument("--controller", choices=("safe-grip", "open-loop"), default=None,
+                   help="safe-grip position control (default) or open-loop torques")
+    s.add_argument("--input", choices=INPUTS, default="sine",
+                   help="excitation: added to tau2 under the safe grip, or tau2 itself in open loop")
+    s.add_argument("--amplitude", type=positive("--amplitude"), help="excitation amplitude, N m")
+    s.add_argument("--torque", help="CSV with t, tau2, tau4 to replay (open loop)")
+    s.add_argument("--duration", type=positive("--duration"), default=10.0, help="s (default 10)")
+    s.add_argument("--rate", type=positive("--rate"), default=10_000.0, help="Hz (default 10000)")
+    s.add_argument("--snr-db", type=float, help="white noise on theta2, theta4 at this SNR (dB re each RMS)")
+    s.add_argument("--rate-sensor", action="store_true",
+                   help="also write theta*_dot, theta*_ddot as measured by an ideal sensor (the paper's setting)")
+    s.add_argument("--seed", type=int, default=0, help="noise and excitation seed (default 0)")
+    s.add_argument("--engine", choices=("fast", "control"), default="fast")
+    s.add_argument("--out", default="simulation.csv", help="output CSV (default simulation.csv)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
+    s.set_defaults(func=run)
+
+
+def _tissue(args):
+    from ..params import Tissue, load_toml, paper_case
+
+    gripper, tissue = (None, None)
+    if args.gripper:
+        gripper, tissue = load_toml(args.gripper)
+    if args.c is not None or args.k is not None:
+        if args.c is None or args.k is None:
+            raise SettingError("give both --c and --k (N s/m and N/m), or --case")
+        if args.case is not None:
+            raise SettingError("give either --case or --c and --k, not both")
+        tissue = Tissue(args.c, args.k)
+    elif args.case is not None or tissue is None:
+        tissue = paper_case(args.case or 1)
+    return gripper, tissue
+
+
+def _excitation(kind: str, amplitude: float, duration: float, seed: int, offset: float = 0.0):
+    from .. import signals as s
+
+    if kind == "step":
+        return s.Step(amplitude + offset, t0=0.0)
+    if kind == "sine":
+        return s.Sine(amplitude, 20.0, offset=offset)
+    if kind == "multisine":
+        return s.Multisine(amplitude, 2.0, 200.0, 8, offset=offset, seed=seed)
+    if kind == "chirp":
+        return s.Chirp(amplitude, 1.0, 200.0, duration=duration, offset=offset)
+    if kind == "prbs":
+        return s.PRBS(amplitude, bit_period=0.005, order=10, offset=offset, seed=seed, duration=duration)
+    raise SettingError(f"unknown input {kind!r}; choose one of {', '.join(INPUTS)}")
+
+
+def run(args) -> int:
+    from ..controller import OpenLoop, SafeGrip
+    from ..measure import Noise
+    from ..records import check_output, read_torques, write_csv
+    from ..signals import Replay, Zero
+    from ..simulate import simulate
+
+    gripper, tissue = _tissue(args)
+    inputs = [p for p in (args.torque, args.gripper) if p]
+    check_output(args.out, inputs, "--out")  # fail before the work, not after
+    if args.seed < 0:
+        raise SettingError(f"--seed must be >= 0, got {args.seed}")
+    if args.torque:
+        if args.controller == "safe-grip":
+            raise SettingError("--torque replays recorded torques in open loop; drop --controller safe-grip")
+        rec = read_torques(args.torque, gripper=gripper)
+        if rec.t[0] > 0.0 or rec.t[-1] < args.duration:
+            raise SettingError(f"--torque {args.torque} covers t = {rec.t[0]:g}..{rec.t[-1]:g} s, not the simulated "
+                               f"0..{args.duration:g} s: shorten --duration or extend the file")
+        ctrl = OpenLoop(Replay(tuple(rec.t), tuple(rec.tau[:, 0])), Replay(tuple(rec.t), tuple(rec.tau[:, 1])))
+    elif args.controller == "open-loop":
+        amp = 5e-11 if args.amplitude is None else args.amplitude
+        exc = Zero() if args.input == "none" else _excitation(args.input, amp, args.duration, args.seed, offset=-1e-10)
+        ctrl = OpenLoop(exc, Zero())
+    else:
+        amp = 1e-11 if args.amplitude is None else args.amplitude
+        exc = Zero() if args.input == "none" else _excitation(args.input, amp, args.duration, args.seed)
+        ctrl = SafeGrip(excitation=exc)
+    noise = None if args.snr_db is None else Noise.angles(args.snr_db, seed=args.seed)
+    df = simulate(tissue, ctrl, gripper=gripper, duration=args.duration, rate=args.rate, engine=args.engine,
+                  noise=noise, rate_sensor=args.rate_sensor, progress=not args.quiet)
+    write_csv(df, args.out, inputs=inputs, what="--out")
+    print(f"wrote {len(df)} samples ({args.duration:g} s at {args.rate:g} Hz, engine {args.engine}) "
+          f"of c = {tissue.c:g} N s/m, k = {tissue.k:g} N/m to {args.out}")
+    grip = df.attrs.get("grip")
+    if grip:
+        print(f"safe grip: {grip['status']}: {grip['reason']}")
+    return 0
