@@ -1,12 +1,25 @@
 """Calibrate a record: its angle noise, its torque hold, a first estimate.
 
 :func:`calibrate` is what :func:`estimators.runner.run` and the CLI call when the user gives no
-calibration: every estimator setting left at ``None`` then comes from the record itself.
+calibration, so every estimator setting left at ``None`` comes from the record itself:
+
+1. the model-free noise floor of each angle (:func:`microgrip.calibrate.noise_floor`);
+2. the output-error fit (:mod:`estimators.oe`) with each candidate torque hold, started from a
+   regression estimate; the hold whose simulated angles fit best (highest likelihood) is the
+   record's. A digital controller's zero-order hold and a smooth analog torque differ by a
+   half-sample delay of the torque: at 200 Hz and 10 kHz a 0.06 rad phase shift of the response,
+   which biases the damping by ~10 % if assumed wrong, and which the likelihood tells apart with
+   certainty at any useful SNR;
+3. the noise level is that fit's maximum-likelihood value (the residual RMS of each angle).
+
+When the fit fails (a solver failure on a pathological record) the noise floor stays and the hold
+is the given one or 'zoh', and ``how`` says so.
 """
 
 from __future__ import annotations
 
 from microgrip.calibrate import HOLDS, Calibration, noise_floor
+from microgrip.errors import EstimationError
 from microgrip.params import GripperParams
 from microgrip.records import Record
 from microgrip.validation import choice
@@ -14,8 +27,9 @@ from microgrip.validation import choice
 __all__ = ["calibrate"]
 
 
-def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str | None = None) -> Calibration:
-    """The record's :class:`~microgrip.calibrate.Calibration`.
+def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str | None = None,
+              model: str = "kelvin-voigt", fit: bool = True) -> Calibration:
+    """The record's :class:`~microgrip.calibrate.Calibration` (see the module docstring).
 
     Parameters
     ----------
@@ -25,14 +39,43 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         The constants the estimators believe.
     hold : {'zoh', 'linear', 'cubic'}, optional
         The torque hold if known; inferred from the record otherwise.
+    model : str
+        Tissue model of the first estimate.
+    fit : bool
+        Run the output-error fit (default). False: only the model-free noise floor, and the given
+        hold (or 'zoh').
     """
+    from .oe import fit_output_error
+
+    g = gripper if gripper is not None else GripperParams()
     if hold is not None:
         choice("hold", hold, HOLDS)
-    sig = noise_floor(record)
+    floor = noise_floor(record)
     how = {"sigma_theta": "model-free: robust high-order differences of the angles"}
-    if hold is None:
-        hold = "cubic"
-        how["torque_hold"] = "assumed cubic (smooth torques)"
-    else:
+    if not fit:
+        how["torque_hold"] = "given" if hold else "assumed zoh (not inferred)"
+        return Calibration(sigma_theta=floor, hold=hold or "zoh", rate=record.rate, how=how)
+    candidates = (hold,) if hold else HOLDS
+    fits = {}
+    start = None
+    for h in candidates:
+        try:
+            f = fit_output_error(record, g, model=model, hold=h, start=start)
+        except EstimationError as exc:
+            how[f"fit_{h}"] = str(exc)
+            continue
+        fits[h] = f
+        start = f.params
+    if not fits:
+        how["torque_hold"] = ("given" if hold else "assumed zoh") + ": the output-error fit failed"
+        return Calibration(sigma_theta=floor, hold=hold or "zoh", rate=record.rate, how=how)
+    best = max(fits.values(), key=lambda f: f.loglik)
+    how["sigma_theta"] = "maximum likelihood: RMS of the output-error residuals"
+    if hold:
         how["torque_hold"] = "given"
-    return Calibration(sigma_theta=sig, hold=hold, rate=record.rate, how=how)
+    else:
+        ll = ", ".join(f"{h} {f.loglik - best.loglik:+.4g}" for h, f in fits.items())
+        how["torque_hold"] = f"the best output-error fit of the angles (log-likelihood relative to the best: {ll})"
+    how["initial"] = f"output-error fit ({best.nfev} simulations)"
+    return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
+                       initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how)

@@ -52,7 +52,7 @@ def history_frame(t: np.ndarray, names: tuple[str, ...], res: BatchResult, attrs
 
 def run(estimator: Estimator, record: Record, gripper: GripperParams | None = None, *,
         calibration: Calibration | None = None, derivatives: str = "derive",
-        differentiator: Differentiator | None = None) -> pd.DataFrame:
+        differentiator: Differentiator | None = None, bound: bool = True) -> pd.DataFrame:
     """Run ``estimator`` over ``record`` and return its history.
 
     Parameters
@@ -73,14 +73,19 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
     differentiator : Differentiator, optional
         Regression estimators with derived derivatives: the smoothing filter (``Differentiator()``
         by default).
+    bound : bool
+        Add the record's Cramér-Rao bound ``<p>_crlb`` (1 sigma, SI) of the data up to each row
+        (:func:`estimators.bounds.crlb_history`) and floor ``<p>_std`` at it: no estimator may
+        claim more than the record holds. Needs the calibration's output-error fit (NaN otherwise).
 
     Returns
     -------
     pandas.DataFrame
         One row per estimator update: ``t`` (s), each parameter (SI), ``<p>_std``,
-        ``cov_<p><q>``, and the a priori residual as ``residual`` or ``residual_1``, ``residual_2``
-        (N m for regression estimators, rad for angles). ``attrs`` holds ``estimator``,
-        ``settings``, ``kind`` and, for regressions, ``joints`` and ``derivatives``.
+        ``cov_<p><q>``, the a priori residual as ``residual`` or ``residual_1``, ``residual_2``
+        (N m for regression estimators, rad for angles), and ``<p>_crlb`` with ``bound``.
+        ``attrs`` holds ``estimator``, ``settings``, ``kind``, ``calibration``, ``floored`` (rows
+        whose std was raised to the bound) and, for regressions, ``joints`` and ``derivatives``.
     """
     if not isinstance(estimator, Estimator):
         raise SettingError(f"run needs an estimators.Estimator, got {show(estimator)}")
@@ -104,14 +109,41 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
                                differentiator=differentiator, hold=calibration.hold)
         attrs.update(joints=estimator.joints, derivatives=derivatives)
         res = estimator.run_batch(reg.y, reg.phi)
-        t = reg.t
+        t, index = reg.t, reg.index
     elif isinstance(estimator, StateEstimator):
         res = estimator.run_batch(record.t, record.theta, record.tau)
-        t = record.t
+        t, index = record.t, np.arange(record.n)
     elif isinstance(estimator, BatchEstimator):
         res = estimator.fit(record)
-        t = record.t
+        t, index = record.t, np.arange(record.n)
     else:
         raise SettingError(f"{type(estimator).__name__} must subclass RegressionEstimator, StateEstimator or "
                            "BatchEstimator")
-    return history_frame(t, estimator.param_names, res, attrs)
+    names = estimator.param_names
+    hist = history_frame(t, names, res, attrs)
+    if bound:
+        _add_bound(hist, record, g, calibration, names, index)
+    return hist
+
+
+def _add_bound(hist: pd.DataFrame, record: Record, gripper: GripperParams, calibration: Calibration,
+               names: tuple[str, ...], index: np.ndarray) -> None:
+    """``<p>_crlb`` columns, and ``<p>_std`` floored at them (in place)."""
+    from microgrip.tissue import model_class
+
+    from .bounds import crlb_history
+
+    if model_class(calibration.model).param_names == names:
+        crlb = crlb_history(record, gripper, calibration, index)
+    else:
+        crlb = np.full((len(index), len(names)), np.nan)
+    floored = 0
+    for j, p in enumerate(names):
+        hist[f"{p}_crlb"] = crlb[:, j]
+        std = hist[f"{p}_std"].to_numpy()
+        with np.errstate(invalid="ignore"):
+            low = np.isfinite(crlb[:, j]) & (std < crlb[:, j])
+        low &= np.isfinite(hist[p].to_numpy())
+        floored += int(low.sum())
+        hist[f"{p}_std"] = np.where(low, crlb[:, j], std)
+    hist.attrs["floored"] = floored

@@ -51,6 +51,10 @@ class Calibration:
         A first estimate of the tissue parameters (SI), e.g. the output-error fit's.
     initial_cov : numpy.ndarray, optional
         Its covariance (SI units squared).
+    initial_state : tuple of float, optional
+        The jaw state at the record's start that goes with ``initial`` (rad, rad/s, ...).
+    model : str
+        The tissue model of ``initial``.
     how : Mapping[str, str]
         How each value was obtained, for the report.
     """
@@ -60,6 +64,8 @@ class Calibration:
     rate: float
     initial: tuple[float, ...] | None = None
     initial_cov: np.ndarray | None = None
+    initial_state: tuple[float, ...] | None = None
+    model: str = "kelvin-voigt"
     how: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -71,6 +77,9 @@ class Calibration:
         number("Calibration.rate", self.rate, positive=True, unit="Hz")
         if self.initial is not None:
             object.__setattr__(self, "initial", tuple(number("Calibration.initial", v) for v in self.initial))
+        if self.initial_state is not None:
+            object.__setattr__(self, "initial_state",
+                               tuple(number("Calibration.initial_state", v) for v in self.initial_state))
         if self.initial_cov is not None:
             cov = np.array(self.initial_cov, dtype=float)
             cov.setflags(write=False)
@@ -82,7 +91,7 @@ class Calibration:
         out = {"sigma_theta_rad": list(self.sigma_theta), "torque_hold": self.hold, "rate_hz": self.rate,
                "how": dict(self.how)}
         if self.initial is not None:
-            out["initial"] = list(self.initial)
+            out["initial"] = {"model": self.model, "params": list(self.initial)}
         return out
 
 

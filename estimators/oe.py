@@ -1,0 +1,484 @@
+"""Output-error (prediction-error, maximum-likelihood) fit of the tissue parameters: ``oe``.
+
+MATLAB's ``nlgreyest`` for this model. The gripper is simulated on the record's own torques (with
+the record's torque hold) by the compiled Radau IIA integrator of :mod:`microgrip.integrate`, and
+the tissue parameters (log-parametrised, so positive) and the initial jaw state are chosen to
+minimise the angle residuals weighted by the angle noise::
+
+    min  sum_n sum_j ((theta_j[n] - theta_j(t_n; p, x0)) / sigma_j)^2
+
+by scipy's ``least_squares`` (trust-region reflective, bounded) with the exact sensitivities
+``d x_n / d(x0, log p)`` propagated by the integrator alongside the state. With white Gaussian
+angle noise this is the maximum-likelihood estimate, and its covariance, the inverse Fisher
+information ``(J^T J)^-1`` at the optimum, is the Cramér-Rao bound of the record (for unbiased
+estimators that know the torques and the noise level). In closed loop the torques depend on past
+noise, but the likelihood still factorises into this one (the controller is known through the
+recorded torques), so the bound and the estimator hold there too.
+
+Honest covariance. The reported covariance is the larger (in each variance) of the Fisher bound
+and a heteroscedasticity-and-autocorrelation-consistent sandwich ``A^-1 B A^-1`` (Bartlett
+weights on the per-sample score): equal to the bound within sampling error when the model and
+the noise model are right, and larger, as it should be, when the residuals are coloured by a
+model error (a wrong torque hold, a model mismatch).
+
+Noise level. The weights start from :func:`microgrip.calibrate.noise_floor` and are replaced by
+the maximum-likelihood values, the residual RMS of each channel, then refitted once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.optimize
+from microgrip.integrate import default_substeps, simulate_record
+from microgrip.tissue import TissueModel, model_class
+
+from microgrip.calibrate import HOLDS, noise_floor
+from microgrip.errors import NotIdentifiableError, SettingError, SolverError
+from microgrip.params import GripperParams
+from microgrip.records import Record
+from microgrip.validation import choice, integer, pair
+
+from .base import BatchEstimator, BatchResult, Context, register
+
+__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start"]
+
+#: Bounds of each model's parameters (SI) for the fit: far outside any tissue, inside what the
+#: integrator handles (a bound that is hit means "not determined by the record").
+LOG_BOUNDS = {
+    "kelvin-voigt": {"c": (1e-15, 1.0), "k": (1e-10, 1e3)},
+    "hunt-crossley": {"k": (1e-12, 1e15), "b": (1e-15, 1e20), "n": (1.0, 2.5)},
+    "zener": {"k_e": (1e-10, 1e3), "k_m": (1e-10, 1e3), "c_m": (1e-15, 1.0)},
+}
+_RATE_SMOOTH = 0.002  # s: window of the polynomial fit that gives the initial rates
+
+
+@dataclass(frozen=True)
+class OEFit:
+    """Result of an output-error fit (SI units).
+
+    Attributes
+    ----------
+    tissue : TissueModel
+        The fitted sample.
+    params : numpy.ndarray
+        (p,) its parameters, in ``tissue.param_names`` order.
+    cov : numpy.ndarray
+        (p, p) reported covariance: the Fisher bound or the sandwich, whichever is larger.
+    crlb : numpy.ndarray
+        (p, p) the Cramér-Rao bound at the estimate (inverse Fisher information, x0 a nuisance).
+    x0 : numpy.ndarray
+        (nx,) fitted initial state (rad, rad/s, extra states).
+    sigma_theta : (float, float)
+        Maximum-likelihood angle noise std of theta2, theta4 (residual RMS), rad.
+    hold : str
+        The torque hold used.
+    loglik : float
+        Gaussian log-likelihood at the optimum (per-channel sigma at its ML value).
+    n : int
+        Samples fitted.
+    residual : numpy.ndarray
+        (n, 2) angle residuals theta - model, rad.
+    nfev : int
+        Simulations run.
+    at_bound : tuple of str
+        Parameters that ended on a bound of :data:`LOG_BOUNDS` (the record does not determine them).
+    """
+
+    tissue: TissueModel
+    params: np.ndarray
+    cov: np.ndarray
+    crlb: np.ndarray
+    x0: np.ndarray
+    sigma_theta: tuple[float, float]
+    hold: str
+    loglik: float
+    n: int
+    residual: np.ndarray
+    nfev: int
+    at_bound: tuple[str, ...]
+
+    @property
+    def n_params(self) -> int:
+        """Fitted parameters: the tissue's plus the initial state's."""
+        return len(self.params) + len(self.x0)
+
+
+def _scale_floor(theta: np.ndarray) -> float:
+    return max(float(np.sqrt(np.mean(theta ** 2))), 1e-300)
+
+
+class _Problem:
+    """The least-squares problem of one record, one model, one hold, one noise weighting."""
+
+    def __init__(self, record: Record, gripper: GripperParams, cls: type[TissueModel], hold: str,
+                 sigma: tuple[float, float], nsub: int, fit_x0: bool, x0_fixed: np.ndarray):
+        self.rec = record
+        self.x0_fixed = x0_fixed  # the initial state when it is not fitted
+        self.cls = cls
+        self.hold = hold
+        self.gp = gripper.as_array()
+        self.nsub = nsub
+        self.sigma = np.asarray(sigma, float)
+        self.np = len(cls.param_names)
+        self.nx = 4 + cls.n_extra
+        self.fit_x0 = fit_x0
+        w = np.array([math.sqrt(gripper.k2 / gripper.I2), math.sqrt(gripper.k4 / gripper.I4)])
+        rms = _scale_floor(record.theta)
+        ang = float(np.clip(np.min(self.sigma), 1e-6 * rms, rms))
+        sc = [ang, ang, ang * w[0], ang * w[1]]
+        if cls.n_extra:
+            sc.append(1e-12)  # Maxwell force, N (only sets the integrator's tolerance scale)
+        self.sc = np.array(sc)
+        self.z = record.theta / self.sigma
+        self.tau = np.ascontiguousarray(record.tau)
+        self._key = None
+        self._sim = None
+
+    def unpack(self, th: np.ndarray, x0_fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        p = np.exp(th[: self.np])
+        x0 = th[self.np:] * self.sc if self.fit_x0 else x0_fixed
+        return p, x0
+
+    def simulate(self, th: np.ndarray, sens: bool):
+        key = (th.tobytes(), sens)
+        if self._key is not None and (self._key == key or (self._key[0] == key[0] and self._key[1] and not sens)):
+            return self._sim
+        p, x0 = self.unpack(th, self.x0_fixed)
+        x, s = simulate_record(x0, self.tau, self.hold, self.rec.dt, self.nsub, self.cls.model_id, p, self.gp,
+                               self.sc, want_sens="exact" if sens else False)
+        self._key, self._sim = key, (x, s)
+        return x, s
+
+    def residuals(self, th: np.ndarray) -> np.ndarray:
+        x, _ = self.simulate(th, False)
+        return (self.z - x[:, :2] / self.sigma).ravel()
+
+    def jacobian(self, th: np.ndarray) -> np.ndarray:
+        _, s = self.simulate(th, True)
+        # d theta_j[n] / d(x0 scaled, log p), weighted: columns (log p..., x0/sc...)
+        sp = s[:, :2, self.nx:]
+        cols = [sp]
+        if self.fit_x0:
+            cols.append(s[:, :2, : self.nx] * self.sc[None, None, :])
+        jac = np.concatenate(cols, axis=2) / self.sigma[None, :, None]
+        return -jac.reshape(-1, jac.shape[2])
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        b = LOG_BOUNDS[self.cls.model]
+        lo = [math.log(b[p][0]) for p in self.cls.param_names]
+        hi = [math.log(b[p][1]) for p in self.cls.param_names]
+        if self.fit_x0:
+            lo += [-np.inf] * self.nx
+            hi += [np.inf] * self.nx
+        return np.array(lo), np.array(hi)
+
+
+def _initial_state(record: Record, nx: int) -> np.ndarray:
+    """Angles and rates at t0 from a local quadratic fit over the first few ms."""
+    n = int(min(record.n, max(7, round(_RATE_SMOOTH / record.dt))))
+    tt = record.t[:n] - record.t[0]
+    x0 = np.zeros(nx)
+    for j in range(2):
+        c = np.polyfit(tt, record.theta[:n, j], 2 if n >= 5 else 1)
+        x0[j] = np.polyval(c, 0.0)
+        x0[2 + j] = np.polyval(np.polyder(c), 0.0)
+    return x0
+
+
+def regression_start(record: Record, gripper: GripperParams, hold: str) -> np.ndarray | None:
+    """(c, k) from least squares on the derived regression of both joints, or None if unusable."""
+    from microgrip.regressors import build_regression
+
+    try:
+        reg = build_regression(record, gripper, joints="both", hold=hold)
+    except NotIdentifiableError:
+        return None
+    A = reg.phi.reshape(-1, 2)
+    y = reg.y.reshape(-1)
+    sc = np.sqrt(np.mean(A * A, axis=0))
+    if not np.all(sc > 0):
+        return None
+    w = np.linalg.lstsq(A / sc, y, rcond=None)[0] / sc
+    return w if np.all(np.isfinite(w)) else None
+
+
+def _positive_start(w, cls: type[TissueModel]) -> np.ndarray:
+    b = LOG_BOUNDS[cls.model]
+    out = []
+    for v, p in zip(w, cls.param_names, strict=True):
+        lo, hi = b[p]
+        out.append(float(np.clip(v, lo * 10, hi / 10)) if np.isfinite(v) and v > 0 else math.sqrt(lo * hi))
+    return np.array(out)
+
+
+def _grid_starts(cls: type[TissueModel], base: np.ndarray) -> list[np.ndarray]:
+    """A coarse grid of starts over the plausible tissue range (used when the first fit is poor)."""
+    if cls.model != "kelvin-voigt":
+        return [base * f for f in (0.1, 10.0)]
+    return [np.array([c, k]) for c in np.geomspace(1e-11, 1e-2, 6) for k in np.geomspace(1e-6, 1e-1, 6)]
+
+
+def _lsq(prob: _Problem, th0: np.ndarray, max_nfev: int):
+    lo, hi = prob.bounds()
+    th0 = np.clip(th0, lo + 1e-9, hi - 1e-9)
+    with np.errstate(all="ignore"):
+        return scipy.optimize.least_squares(prob.residuals, th0, jac=prob.jacobian, bounds=(lo, hi), method="trf",
+                                            x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                                            max_nfev=max_nfev)
+
+
+def _newey_west(g: np.ndarray, lag: int) -> np.ndarray:
+    """Bartlett-weighted long-run covariance of the rows of ``g`` (n, q)."""
+    S = g.T @ g
+    for lg in range(1, lag + 1):
+        c = g[lg:].T @ g[:-lg]
+        S += (1.0 - lg / (lag + 1.0)) * (c + c.T)
+    return S
+
+
+def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(reported, Fisher bound) covariance of log p, the initial state a nuisance."""
+    J = prob.jacobian(th)  # (2n, q), residuals already divided by sigma
+    q = J.shape[1]
+    A = J.T @ J
+    d = np.sqrt(np.diag(A))
+    d[d == 0] = 1.0
+    An = A / np.outer(d, d)
+    try:
+        Ainv = np.linalg.inv(An) / np.outer(d, d)
+    except np.linalg.LinAlgError:
+        Ainv = np.linalg.pinv(An) / np.outer(d, d)
+    # sandwich: per-sample scores (both channels of a sample together), Bartlett over ~the
+    # correlation length of a model error: a few jaw periods
+    g = (J * res[:, None]).reshape(-1, 2, q).sum(axis=1)
+    lag = int(min(len(g) - 1, max(10, 4 * (len(g) / 100.0) ** (2.0 / 9.0), 3.0 / (780.0 * prob.rec.dt))))
+    B = _newey_west(g, lag)
+    sand = Ainv @ B @ Ainv
+    npar = prob.np
+    fisher = Ainv[:npar, :npar]
+    rep = fisher.copy()
+    sd = np.sqrt(np.maximum(np.diag(sand[:npar, :npar]), np.diag(fisher)))
+    fd = np.sqrt(np.diag(fisher))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(fd > 0, sd / fd, 1.0)
+    rep = rep * np.outer(scale, scale)
+    return rep, fisher
+
+
+def fit_output_error(record: Record, gripper: GripperParams | None = None, *, model: str = "kelvin-voigt",
+                     hold: str = "cubic", sigma_theta=None, start=None, nsub: int | None = None,
+                     fit_initial_state: bool = True, max_nfev: int = 60) -> OEFit:
+    """Output-error fit of ``model`` to ``record`` (see the module docstring).
+
+    Parameters
+    ----------
+    record : Record
+        The validated record.
+    gripper : GripperParams, optional
+        The constants the fit believes; the paper's by default.
+    model : {'kelvin-voigt', 'hunt-crossley', 'zener'}
+        The tissue model.
+    hold : {'zoh', 'linear', 'cubic'}
+        How the torques move between samples.
+    sigma_theta : float or (float, float), optional
+        Angle noise std (rad) for the weights; by default the record's noise floor, refined to the
+        residual RMS (maximum likelihood).
+    start : array_like, optional
+        First guess of the parameters (SI); by default a regression estimate (Kelvin-Voigt), with a
+        coarse grid of starts when the first fit is poor.
+    nsub : int, optional
+        Integrator steps per sample (:func:`microgrip.integrate.default_substeps` by default).
+    fit_initial_state : bool
+        Fit the initial jaw state too (default), or take it from the first samples.
+    max_nfev : int
+        Most simulations per fit.
+
+    Raises
+    ------
+    NotIdentifiableError
+        When the record holds too few samples.
+    SolverError
+        When the integrator fails for every start.
+    """
+    g = gripper if gripper is not None else GripperParams()
+    cls = model_class(choice("oe: model", model, tuple(LOG_BOUNDS)))
+    choice("oe: hold", hold, HOLDS)
+    nsub = default_substeps(record.dt, g) if nsub is None else integer("oe: nsub", nsub, lo=1, hi=10_000)
+    nx = 4 + cls.n_extra
+    if record.n < 4 * (len(cls.param_names) + nx):
+        raise NotIdentifiableError(f"{record.source}: {record.n} samples cannot determine {len(cls.param_names)} "
+                                   f"tissue parameters and the initial state; record longer")
+    if sigma_theta is None:
+        floor = noise_floor(record)
+        rms = _scale_floor(record.theta)
+        sigma = tuple(max(s, 1e-9 * rms) for s in floor)
+        refine = True
+    else:
+        sigma = pair("oe: sigma_theta", sigma_theta, "rad, theta2 and theta4", positive=True)
+        refine = False
+    x0_guess = _initial_state(record, nx)
+    if start is None:
+        w = regression_start(record, g, hold) if cls.model == "kelvin-voigt" else None
+        start = _positive_start(w if w is not None else [math.nan] * len(cls.param_names), cls)
+    else:
+        start = _positive_start(np.asarray(start, float).ravel(), cls)
+
+    def solve(sig, th0, budget):
+        prob = _Problem(record, g, cls, hold, sig, nsub, fit_initial_state, x0_guess)
+        try:
+            return prob, _lsq(prob, th0, budget)
+        except SolverError:
+            return prob, None
+
+    def pack(p, x0, prob):
+        return np.concatenate([np.log(p), x0 / prob.sc if fit_initial_state else []])
+
+    probe = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess)
+    prob, sol = solve(sigma, pack(start, x0_guess, probe), max_nfev)
+    nfev = sol.nfev if sol is not None else 0
+
+    def poor(s):
+        if s is None:
+            return True
+        chi2 = 2.0 * s.cost / s.fun.size  # ~1 when the fit reaches the noise
+        return (not np.isfinite(chi2)) or (refine and chi2 > 4.0)
+
+    if poor(sol):
+        best = sol
+        for cand in _grid_starts(cls, start):
+            p2, s2 = solve(sigma, pack(cand, x0_guess, probe), max(8, max_nfev // 4))
+            nfev += s2.nfev if s2 is not None else 0
+            if s2 is not None and (best is None or s2.cost < best.cost):
+                best, prob = s2, p2
+        if best is not sol and best is not None:
+            prob, sol = solve(sigma, best.x, max_nfev)
+            nfev += sol.nfev if sol is not None else 0
+    if sol is None:
+        raise SolverError(f"{record.source}: the output-error fit failed: the integrator did not converge for any "
+                          "start (check the torque units, N m, and the gripper constants)")
+    if refine:
+        res = sol.fun.reshape(-1, 2) * prob.sigma
+        new = tuple(float(max(np.sqrt(np.mean(res[:, j] ** 2)), 1e-12 * _scale_floor(record.theta)))
+                    for j in range(2))
+        if np.max(np.abs(np.log(np.array(new) / prob.sigma))) > math.log(1.05):
+            p2, s2 = solve(new, sol.x, max_nfev)
+            nfev += s2.nfev if s2 is not None else 0
+            if s2 is not None:
+                prob, sol = p2, s2
+    th = sol.x
+    res = sol.fun.reshape(-1, 2) * prob.sigma  # rad
+    n = record.n
+    rss = np.sum(res ** 2, axis=0)
+    sig_ml = np.sqrt(rss / n)
+    loglik = float(-0.5 * n * np.sum(np.log(2 * math.pi * np.maximum(sig_ml, 1e-300) ** 2) + 1.0))
+    # covariances at the ML noise level
+    prob_ml = _Problem(record, g, cls, hold, tuple(np.maximum(sig_ml, 1e-300)), nsub, fit_initial_state, x0_guess)
+    if fit_initial_state:
+        th_ml = np.concatenate([th[: prob.np], th[prob.np:] * prob.sc / prob_ml.sc])
+    else:
+        th_ml = th
+    r_ml = (res / prob_ml.sigma).ravel()
+    rep_log, fisher_log = _covariances(prob_ml, th_ml, r_ml)
+    p, x0 = prob.unpack(th, x0_guess)
+    lo, hi = prob.bounds()
+    at_bound = tuple(name for i, name in enumerate(cls.param_names)
+                     if th[i] <= lo[i] + 1e-6 or th[i] >= hi[i] - 1e-6)
+    D = np.outer(p, p)
+    return OEFit(tissue=cls.from_array(p), params=p, cov=rep_log * D, crlb=fisher_log * D, x0=np.asarray(x0, float),
+                 sigma_theta=(float(sig_ml[0]), float(sig_ml[1])), hold=hold, loglik=loglik, n=n,
+                 residual=res, nfev=int(nfev), at_bound=at_bound)
+
+
+@register("oe")
+class OutputError(BatchEstimator):
+    """Output-error (maximum-likelihood) fit of the tissue parameters and the initial jaw state.
+
+    Parameters
+    ----------
+    model : {'kelvin-voigt', 'hunt-crossley', 'zener'}
+        The tissue model (default Kelvin-Voigt: c N s/m, k N/m).
+    sigma_theta : float or (float, float), optional
+        Angle noise std, rad; by default the calibrated (maximum-likelihood) value.
+    hold : {'zoh', 'linear', 'cubic'}, optional
+        Torque hold; by default the calibrated one.
+    substeps : int, optional
+        Integrator steps per sample; by default enough for the jaw resonance.
+    fit_initial_state : bool
+        Fit the initial jaw state too (default True).
+
+    Notes
+    -----
+    The history it writes is constant in t: the fit uses the whole record. Its covariance is the
+    record's Cramér-Rao bound or, when the residuals show a model error, the larger sandwich
+    covariance (module docstring).
+    """
+
+    def __init__(self, *, model: str = "kelvin-voigt", sigma_theta: float | tuple[float, float] | None = None,
+                 hold: str | None = None, substeps: int | None = None, fit_initial_state: bool = True) -> None:
+        choice("OutputError.model", model, tuple(LOG_BOUNDS))
+        if sigma_theta is not None:
+            sigma_theta = pair("OutputError.sigma_theta", sigma_theta, "rad, theta2 and theta4", positive=True)
+        if hold is not None:
+            choice("OutputError.hold", hold, HOLDS)
+        if substeps is not None:
+            substeps = integer("OutputError.substeps", substeps, lo=1, hi=10_000)
+        if not isinstance(fit_initial_state, bool):
+            raise SettingError(f"OutputError.fit_initial_state must be True or False, got {fit_initial_state!r}")
+        self._settings = {"model": model, "sigma_theta": sigma_theta, "hold": hold, "substeps": substeps,
+                          "fit_initial_state": fit_initial_state}
+        self._context: Context | None = None
+        self._fit: OEFit | None = None
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return model_class(self._settings["model"]).param_names
+
+    def reset(self, context: Context) -> None:
+        if not isinstance(context, Context):
+            raise SettingError(f"OutputError.reset needs an estimators.Context, got {context!r}")
+        self._context = context
+        self._fit = None
+
+    def _need(self) -> OEFit:
+        if self._fit is None:
+            raise SettingError("OutputError: call reset(context) and fit(record) before reading the estimate")
+        return self._fit
+
+    def fit(self, record: Record) -> BatchResult:
+        if self._context is None:
+            raise SettingError("OutputError: call reset(context) before fit(record)")
+        s, ctx = self._settings, self._context
+        cal = ctx.calibration
+        hold = s["hold"] or (cal.hold if cal is not None else None)
+        if hold is None:
+            ctx.need_calibration("OutputError", "hold")
+        sigma = s["sigma_theta"]
+        start = None
+        if cal is not None and cal.initial is not None and len(cal.initial) == len(self.param_names):
+            start = cal.initial
+        fit = fit_output_error(record, ctx.gripper, model=s["model"], hold=hold, sigma_theta=sigma, start=start,
+                               nsub=s["substeps"], fit_initial_state=s["fit_initial_state"])
+        self._fit = fit
+        n = record.n
+        return BatchResult(np.tile(fit.params, (n, 1)), np.tile(fit.cov, (n, 1, 1)), fit.residual)
+
+    @property
+    def result(self) -> OEFit:
+        """The last fit (parameters, covariances, noise level, likelihood, residuals)."""
+        return self._need()
+
+    @property
+    def estimate(self) -> np.ndarray:
+        return self._need().params.copy()
+
+    @property
+    def covariance(self) -> np.ndarray:
+        return self._need().cov.copy()
+
+    @property
+    def residual(self) -> np.ndarray:
+        return self._need().residual[-1].copy()
+

@@ -1,0 +1,177 @@
+"""The record boundary: what is accepted, what is refused (with what message), and atomic outputs."""
+
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from microgrip.errors import InputError, SettingError
+from microgrip.params import GripperParams
+from microgrip.records import (
+    TIME_JITTER,
+    angle_limit,
+    check_output,
+    min_rate,
+    output_folder,
+    read_record,
+    read_torques,
+    record_from_frame,
+    torque_limit,
+    write_csv,
+    write_json,
+)
+
+
+def frame(n=400, rate=10_000.0, **cols):
+    t = np.arange(n) / rate
+    df = pd.DataFrame({"t": t, "theta2": 1e-5 * np.sin(300 * t), "theta4": -1e-7 * np.sin(300 * t),
+                       "tau2": 1e-10 * np.cos(300 * t), "tau4": 0.0 * t})
+    for k, v in cols.items():
+        df[k] = v
+    return df
+
+
+def test_a_good_record_is_frozen_and_keeps_truth_apart():
+    df = frame(c_true=3e-5, theta2_true=0.0)
+    rec = record_from_frame(df, source="x")
+    assert rec.n == 400 and rec.dt == pytest.approx(1e-4) and rec.rate == pytest.approx(1e4)
+    assert set(rec.truth) == {"c", "theta2"} and not rec.has_derivatives
+    with pytest.raises(ValueError):
+        rec.theta[0, 0] = 1.0  # read-only
+    with pytest.raises(AttributeError):
+        rec.dt = 2.0
+    back = rec.to_frame()
+    np.testing.assert_array_equal(back.theta2, df.theta2)
+    assert "c_true" in back.columns
+    w = rec.window(10, 50)
+    assert w.n == 40 and w.t[0] == rec.t[10]
+
+
+def test_rounded_time_stamps_are_accepted_and_regularised():
+    df = frame()
+    df["t"] = np.round(df["t"] + 3e-6 * np.sin(np.arange(len(df))), 6)  # jitter ~ 0.03 step
+    rec = record_from_frame(df)
+    np.testing.assert_allclose(np.diff(rec.t), rec.dt, rtol=1e-9)
+
+
+@pytest.mark.parametrize("change, needle", [
+    (lambda d: d.drop(columns="tau2"), "missing column(s) tau2"),
+    (lambda d: d.assign(theta2=d.theta2.where(d.index != 17, np.nan)), "theta2 holds 1 NaN"),
+    (lambda d: d.assign(theta4=d.theta4.where(d.index != 3, np.inf)), "theta4"),
+    (lambda d: d.assign(t=d.t.where(d.index != 10, d.t[9])), "increase strictly"),
+    (lambda d: d.drop(index=[100, 101]).reset_index(drop=True), "not uniformly sampled"),
+    (lambda d: d.assign(t=d.t * 1000), "divide it by 1e+03"),  # milliseconds
+    (lambda d: d.assign(t=d.t * 1e6), "at least"),
+    (lambda d: d.assign(theta2=d.theta2 * 1e6), "rad"),  # microradians
+    (lambda d: d.assign(tau2=d.tau2 * 1e10), "N m"),
+    (lambda d: d.iloc[:5], "at least 10"),
+    (lambda d: d.assign(theta2=d.theta2.astype(str).where(d.index != 4, "abc")), "'abc' is not a number"),
+])
+def test_bad_records_get_one_clear_line(change, needle):
+    with pytest.raises(InputError, match=None) as exc:
+        record_from_frame(change(frame()))
+    msg = str(exc.value)
+    assert needle in msg, msg
+    assert "\n" not in msg
+
+
+def test_limits_follow_the_gripper():
+    g = GripperParams()
+    assert angle_limit(g) == pytest.approx(0.1, rel=0.01)
+    assert torque_limit(g) == pytest.approx(3e-7)
+    assert 1.5e3 < min_rate(g) < 1.6e3  # twice the 780 Hz jaw resonance
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"", "empty"), (b"t,theta2,theta4,tau2,tau4\n", "no data rows"),
+    (b"\x89PNG\r\n\x1a\n\x00\x00", "not a text file"), (b"t,theta2\n\xff\xfe,1\n", "UTF-8"),
+    (b'a,b\n1,"2\n', "not a readable CSV"),
+])
+def test_unreadable_files(tmp_path, content, needle):
+    p = tmp_path / "x.csv"
+    p.write_bytes(content)
+    with pytest.raises(InputError, match=needle):
+        read_record(p)
+
+
+def test_delimiters_and_bom(tmp_path):
+    df = frame()
+    for sep in (";", "\t"):
+        p = tmp_path / "semi.csv"
+        df.to_csv(p, sep=sep, index=False)
+        assert read_record(p).n == len(df)
+    p = tmp_path / "bom.csv"
+    p.write_bytes(b"\xef\xbb\xbf" + df.to_csv(index=False).encode())
+    assert read_record(p).n == len(df)
+
+
+def test_folders_and_missing_files(tmp_path):
+    with pytest.raises(InputError, match="is a folder"):
+        read_record(tmp_path)
+    with pytest.raises(InputError, match="no such file"):
+        read_record(tmp_path / "nope.csv")
+
+
+def test_torque_files(tmp_path):
+    p = tmp_path / "tq.csv"
+    pd.DataFrame({"t": [0.0, 0.5, 1.0], "tau2": [0.0, 1e-10, 0.0], "tau4": 0.0}).to_csv(p, index=False)
+    tq = read_torques(p)
+    assert tq.tau.shape == (3, 2) and not tq.tau.flags.writeable
+    pd.DataFrame({"t": [0.0, 1.0, 1.0], "tau2": 0.0, "tau4": 0.0}).to_csv(p, index=False)
+    with pytest.raises(InputError, match="increase strictly"):
+        read_torques(p)
+    pd.DataFrame({"t": [0.0, 1.0], "tau2": [0.0, 5.0], "tau4": 0.0}).to_csv(p, index=False)
+    with pytest.raises(InputError, match="N m"):
+        read_torques(p)
+    pd.DataFrame({"t": [0.0, 1.0], "tau2": 0.0}).to_csv(p, index=False)
+    with pytest.raises(InputError, match="tau4"):
+        read_torques(p)
+
+
+def test_outputs_are_atomic_and_never_overwrite_inputs(tmp_path):
+    src = tmp_path / "in.csv"
+    frame().to_csv(src, index=False)
+    before = src.read_bytes()
+    with pytest.raises(SettingError, match="also an input"):
+        write_csv(frame(), src, inputs=[src])
+    with pytest.raises(SettingError, match="also an input"):
+        write_csv(frame(), tmp_path / "." / "in.csv", inputs=[str(src)])
+    assert src.read_bytes() == before
+    with pytest.raises(SettingError, match="is a folder"):
+        write_csv(frame(), tmp_path)
+    with pytest.raises(SettingError, match="is a file, not a folder"):
+        write_csv(frame(), src / "out.csv")
+    with pytest.raises(SettingError, match="does not exist"):
+        write_csv(frame(), tmp_path / "missing" / "out.csv")
+    out = write_csv(frame(), tmp_path / "out.csv")
+    assert pd.read_csv(out).shape == (400, 5)
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
+    j = write_json({"a": np.float64(1.5), "b": np.nan, "c": np.arange(2)}, tmp_path / "o.json")
+    assert j.read_text().split() == ["{", '"a":', "1.5,", '"b":', "null,", '"c":', "[", "0,", "1", "]", "}"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root can write anywhere")
+def test_unwritable_folder(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        with pytest.raises(SettingError, match="not writable"):
+            check_output(ro / "x.csv")
+    finally:
+        ro.chmod(0o700)
+
+
+def test_output_folder(tmp_path):
+    assert output_folder(tmp_path / "a" / "b").is_dir()
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(SettingError, match="is a file"):
+        output_folder(f)
+    with pytest.raises(SettingError, match="is a file"):
+        output_folder(f / "sub")
+
+
+def test_jitter_tolerance_is_stated():
+    assert 0 < TIME_JITTER < 0.5
