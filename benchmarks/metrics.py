@@ -41,7 +41,9 @@ __all__ = [
     "bound_metrics",
     "band_label",
     "run_metrics",
+    "run_columns",
     "convergence_curve",
+    "CURVE_COLUMNS",
     "summarise",
     "summary_markdown",
     "best_estimator",
@@ -53,6 +55,8 @@ __all__ = [
 GROUP_KEYS = ("sample", "sample_kind", "c_true", "k_true", "scenario", "estimator", "snr_db")
 #: Columns that measure time on this machine: the only ones allowed to differ between reruns.
 TIMING_COLUMNS = ("wall_time_s", "us_per_update")
+#: Columns of a convergence curve (:func:`convergence_curve`).
+CURVE_COLUMNS = ("t", "c_rel_err", "k_rel_err")
 
 
 def relative_error(estimate, true) -> np.ndarray:
@@ -311,6 +315,15 @@ def run_metrics(history: pd.DataFrame, truth: pd.DataFrame, *, bands=(0.05, 0.01
             out[f"{p}_efficiency"] = float(np.float64(out[f"{p}_rmse"]) / np.float64(out[f"crlb_{p}_std"]))
     out["crlb_window"] = crlb_window
     return out
+
+
+def run_columns(bands=(0.05, 0.01)) -> tuple[str, ...]:
+    """The keys of :func:`run_metrics` for settling ``bands``, in its order."""
+    per = {p: (f"{p}_hat", f"{p}_rel_err", *(f"{p}_settle_{band_label(b)}_s" for b in bands), f"{p}_rmse",
+               f"{p}_bias", f"{p}_maxerr", f"{p}_rmse_rel", f"{p}_bias_rel", f"{p}_std") for p in ("c", "k")}
+    bound = tuple(f"{x}_{p}" if x == "identifiable" else f"crlb_{p}_{x}" for p in ("c", "k")
+                  for x in ("std", "rel", "identifiable"))
+    return ("n_updates", *per["c"], *per["k"], "nees", *bound, "c_efficiency", "k_efficiency", "crlb_window")
 
 
 def bound_metrics(crlb, c_true: float, k_true: float, identifiability_threshold: float = 0.1) -> dict:

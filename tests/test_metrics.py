@@ -177,6 +177,15 @@ def test_run_metrics_on_a_known_history():
     assert math.isnan(m.run_metrics(hist, truth)["nees"])
 
 
+def test_run_columns_are_the_keys_of_run_metrics():
+    t = np.linspace(0, 1, 11)
+    truth = pd.DataFrame({"t": t, "c_true": np.ones_like(t), "k_true": np.ones_like(t)})
+    for bands in ((0.05, 0.01), (0.2,)):
+        row = m.run_metrics(_history(t, np.ones_like(t), np.ones_like(t)), truth, bands=bands)
+        assert tuple(row) == m.run_columns(bands)
+    assert tuple(m.convergence_curve(_history(t, t + 1, t + 1), truth, 5).columns) == m.CURVE_COLUMNS
+
+
 def test_run_metrics_tissue_switch_uses_the_truth_at_each_time():
     t = np.linspace(0, 1, 101)
     c_true = np.where(t < 0.5, 1.0, 2.0)
