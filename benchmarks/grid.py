@@ -1,7 +1,8 @@
 """The benchmark grid: samples x scenarios x estimators x noise levels x seeds, and the profiles.
 
-Everything here is a frozen dataclass, validated on construction (:class:`GridError` names the
-field). A :class:`Grid` is a plain value: the harness turns it into tasks, nothing reads global
+Everything here is a frozen dataclass, validated on construction (a
+:class:`~microgrip.errors.SettingError` names the field; numbers are checked by
+:mod:`microgrip.validation`). A :class:`Grid` is a plain value: the harness turns it into tasks, nothing reads global
 settings. Three profiles are defined in code (:data:`PROFILES`); a TOML file overrides or extends
 one of them (:func:`load_grid`).
 
@@ -63,11 +64,12 @@ except ModuleNotFoundError:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 from microgrip.controller import OpenLoop, SafeGrip
+from microgrip.errors import InputError, SettingError
 from microgrip.params import PAPER_CASES, GripperParams, Tissue, TissueSchedule
 from microgrip.signals import Multisine
+from microgrip.validation import choice, flag, integer, number, show
 
 __all__ = [
-    "GridError",
     "SampleSpec",
     "Excitation",
     "Scenario",
@@ -90,15 +92,9 @@ CONTROLLERS = ("open-loop", "closed-loop")
 _MISMATCH_FIELDS = ("I2", "I4", "k2", "k4", "c2", "c4")
 
 
-class GridError(ValueError):
-    """A malformed grid definition, profile name or grid file (the message says what to fix)."""
-
-
-def _finite(owner: str, name: str, v: Any, *, positive: bool = False) -> None:
-    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
-        raise GridError(f"{owner}.{name} must be a finite number, got {v!r}")
-    if positive and v <= 0:
-        raise GridError(f"{owner}.{name} must be > 0, got {v!r}")
+def _name(owner: str, value: Any) -> None:
+    if not isinstance(value, str) or not value:
+        raise SettingError(f"{owner} must be a non-empty string, got {show(value)}")
 
 
 @dataclass(frozen=True)
@@ -123,12 +119,10 @@ class SampleSpec:
     kind: str = "user"
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise GridError(f"SampleSpec.name must be a non-empty string, got {self.name!r}")
-        _finite("SampleSpec", "c", self.c, positive=True)
-        _finite("SampleSpec", "k", self.k, positive=True)
-        if self.kind not in ("paper", "random", "user"):
-            raise GridError(f"SampleSpec.kind must be 'paper', 'random' or 'user', got {self.kind!r}")
+        _name("SampleSpec.name", self.name)
+        number("SampleSpec.c", self.c, positive=True, unit="N s/m")
+        number("SampleSpec.k", self.k, positive=True, unit="N/m")
+        choice("SampleSpec.kind", self.kind, ("paper", "random", "user"))
 
     @property
     def tissue(self) -> Tissue:
@@ -164,12 +158,11 @@ class Excitation:
     offset: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("amplitude", "f_min", "f_max", "offset"):
-            _finite("Excitation", name, getattr(self, name))
-        if self.amplitude <= 0 or not (0 < self.f_min <= self.f_max):
-            raise GridError("Excitation needs amplitude > 0 and 0 < f_min <= f_max (Hz)")
-        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
-            raise GridError(f"Excitation.n must be a positive integer, got {self.n!r}")
+        number("Excitation.amplitude", self.amplitude, positive=True, unit="N m")
+        f_min = number("Excitation.f_min", self.f_min, positive=True, unit="Hz")
+        number("Excitation.f_max", self.f_max, lo=f_min, unit="Hz")
+        number("Excitation.offset", self.offset, unit="N m")
+        object.__setattr__(self, "n", integer("Excitation.n", self.n, lo=1))
 
     def signal(self) -> Multisine:
         return Multisine(self.amplitude, self.f_min, self.f_max, self.n, self.offset)
@@ -207,25 +200,19 @@ class Scenario:
     description: str = ""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise GridError(f"Scenario.name must be a non-empty string, got {self.name!r}")
-        if self.measurement not in MEASUREMENTS:
-            raise GridError(f"Scenario {self.name!r}: measurement must be one of {MEASUREMENTS}, "
-                            f"got {self.measurement!r}")
-        if self.controller not in CONTROLLERS:
-            raise GridError(f"Scenario {self.name!r}: controller must be one of {CONTROLLERS}, "
-                            f"got {self.controller!r}")
+        _name("Scenario.name", self.name)
+        owner = f"Scenario {self.name!r}"
+        choice(f"{owner}: measurement", self.measurement, MEASUREMENTS)
+        choice(f"{owner}: controller", self.controller, CONTROLLERS)
         if self.switch is not None:
-            if len(self.switch) != 2:
-                raise GridError(f"Scenario {self.name!r}: switch must be two factors (c, k)")
-            for v in self.switch:
-                _finite(f"Scenario {self.name!r}", "switch", v, positive=True)
-            object.__setattr__(self, "switch", (float(self.switch[0]), float(self.switch[1])))
+            if not isinstance(self.switch, (tuple, list)) or len(self.switch) != 2:
+                raise SettingError(f"{owner}: switch must be two factors (c, k), got {show(self.switch)}")
+            switch = tuple(number(f"{owner}: switch", v, positive=True) for v in self.switch)
+            object.__setattr__(self, "switch", switch)
         for pair in self.mismatch:
-            if len(pair) != 2 or pair[0] not in _MISMATCH_FIELDS:
-                raise GridError(f"Scenario {self.name!r}: mismatch keys must be among {_MISMATCH_FIELDS}, "
-                                f"got {pair!r}")
-            _finite(f"Scenario {self.name!r}", f"mismatch[{pair[0]}]", pair[1], positive=True)
+            if not isinstance(pair, (tuple, list)) or len(pair) != 2 or pair[0] not in _MISMATCH_FIELDS:
+                raise SettingError(f"{owner}: mismatch keys must be among {_MISMATCH_FIELDS}, got {show(pair)}")
+            number(f"{owner}: mismatch[{pair[0]}]", pair[1], positive=True)
         object.__setattr__(self, "mismatch", tuple(sorted((str(a), float(b)) for a, b in self.mismatch)))
 
     def believed_gripper(self, true: GripperParams) -> GripperParams:
@@ -297,18 +284,20 @@ class EstimatorSpec:
     max_random: int | None = None
 
     def __post_init__(self) -> None:
-        if not isinstance(self.name, str) or not self.name:
-            raise GridError(f"EstimatorSpec.name must be a non-empty string, got {self.name!r}")
+        _name("EstimatorSpec.name", self.name)
         if not self.label:
             object.__setattr__(self, "label", self.name)
-        if isinstance(self.decimate, bool) or not isinstance(self.decimate, int) or self.decimate < 1:
-            raise GridError(f"estimator {self.label!r}: decimate must be an integer >= 1, got {self.decimate!r}")
-        if self.max_seeds is not None and (isinstance(self.max_seeds, bool) or not isinstance(self.max_seeds, int)
-                                           or self.max_seeds < 1):
-            raise GridError(f"estimator {self.label!r}: max_seeds must be an integer >= 1, got {self.max_seeds!r}")
-        if self.max_random is not None and (isinstance(self.max_random, bool) or not isinstance(self.max_random, int)
-                                            or self.max_random < 0):
-            raise GridError(f"estimator {self.label!r}: max_random must be an integer >= 0, got {self.max_random!r}")
+        _name("EstimatorSpec.label", self.label)
+        owner = f"estimator {self.label!r}"
+        object.__setattr__(self, "decimate", integer(f"{owner}: decimate", self.decimate, lo=1))
+        if self.max_seeds is not None:
+            object.__setattr__(self, "max_seeds", integer(f"{owner}: max_seeds", self.max_seeds, lo=1))
+        if self.max_random is not None:
+            object.__setattr__(self, "max_random", integer(f"{owner}: max_random", self.max_random, lo=0))
+        for name in ("noise_setting", "angle_noise_setting"):
+            if not isinstance(getattr(self, name), str):
+                raise SettingError(f"{owner}: {name} must be a setting's name, got {show(getattr(self, name))}")
+        flag(f"{owner}: nees", self.nees)
         object.__setattr__(self, "settings", tuple(sorted((str(a), b) for a, b in dict(self.settings).items())))
 
     @property
@@ -427,50 +416,56 @@ class Grid:
     rtol: float = 1e-9
 
     def __post_init__(self) -> None:
-        for c in self.paper_cases:
+        _name("Grid.name", self.name)
+        cases = tuple(integer("paper_cases", c) for c in self.paper_cases)
+        for c in cases:
             if c not in PAPER_CASES:
-                raise GridError(f"paper_cases: unknown paper case {c!r}; choose among 1, 2, 3")
-        if isinstance(self.n_random, bool) or not isinstance(self.n_random, int) or self.n_random < 0:
-            raise GridError(f"n_random must be an integer >= 0, got {self.n_random!r}")
-        for name in ("c_range", "k_range"):
-            lo, hi = getattr(self, name)
-            _finite("Grid", name, lo, positive=True)
-            _finite("Grid", name, hi, positive=True)
-            if lo > hi:
-                raise GridError(f"{name} must be [low, high], got {getattr(self, name)!r}")
+                raise SettingError(f"paper_cases: unknown paper case {c}; choose among "
+                                   f"{', '.join(map(str, PAPER_CASES))}")
+        object.__setattr__(self, "paper_cases", cases)
+        object.__setattr__(self, "n_random", integer("n_random", self.n_random, lo=0))
+        object.__setattr__(self, "random_seed", integer("random_seed", self.random_seed, lo=0))
+        for name, unit in (("c_range", "N s/m"), ("k_range", "N/m")):
+            rng = getattr(self, name)
+            if not isinstance(rng, (tuple, list)) or len(rng) != 2:
+                raise SettingError(f"{name} must be [low, high] ({unit}), got {show(rng)}")
+            lo = number(name, rng[0], positive=True, unit=unit)
+            number(name, rng[1], lo=lo, unit=unit)
         if not self.snr_db:
-            raise GridError("snr_db needs at least one noise level")
+            raise SettingError("snr_db needs at least one noise level")
         for s in self.snr_db:
-            if isinstance(s, bool) or not isinstance(s, (int, float)) or math.isnan(s) or s == -math.inf:
-                raise GridError(f"snr_db values must be numbers of dB (inf for none), got {s!r}")
+            if not (isinstance(s, float) and s == math.inf):  # inf: noise-free
+                number("snr_db", s, unit="dB")
         object.__setattr__(self, "snr_db", tuple(float(s) for s in self.snr_db))
-        if not self.seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in self.seeds):
-            raise GridError(f"seeds must be non-negative integers (at least one), got {self.seeds!r}")
+        if not self.seeds:
+            raise SettingError("seeds needs at least one noise seed")
+        object.__setattr__(self, "seeds", tuple(integer("seeds", s, lo=0) for s in self.seeds))
         if len(set(self.seeds)) != len(self.seeds):
-            raise GridError(f"seeds must be distinct, got {self.seeds!r}")
-        for name in ("duration", "rate", "differentiator_window", "identifiability_threshold", "rtol"):
-            _finite("Grid", name, getattr(self, name), positive=True)
-        if not 0 < self.switch_at < 1:
-            raise GridError(f"switch_at is a fraction of the run, in (0, 1), got {self.switch_at!r}")
-        if isinstance(self.differentiator_order, bool) or not isinstance(self.differentiator_order, int) \
-                or self.differentiator_order < 2:
-            raise GridError(f"differentiator_order must be an integer >= 2, got {self.differentiator_order!r}")
-        if any(not 0 < b < 1 for b in self.bands):
-            raise GridError(f"bands are relative errors in (0, 1), got {self.bands!r}")
+            raise SettingError(f"seeds must be distinct, got {show(self.seeds)}")
+        for name, unit in (("duration", "s"), ("rate", "Hz"), ("differentiator_window", "s"),
+                           ("identifiability_threshold", ""), ("rtol", "")):
+            number(name, getattr(self, name), positive=True, unit=unit)
+        number("switch_at (a fraction of the run)", self.switch_at, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        object.__setattr__(self, "differentiator_order", integer("differentiator_order", self.differentiator_order,
+                                                                 lo=2))
+        if not self.bands:
+            raise SettingError("bands needs at least one relative error band")
+        for b in self.bands:
+            number("bands (relative errors)", b, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
+        object.__setattr__(self, "curve_points", integer("curve_points", self.curve_points, lo=1))
         names = [s.name for s in self.scenario_defs]
         if len(set(names)) != len(names):
-            raise GridError(f"scenario names must be unique, got {names}")
+            raise SettingError(f"scenario names must be unique, got {names}")
         for s in self.scenarios or ():
             if s not in names:
-                raise GridError(f"unknown scenario {s!r}; defined: {', '.join(names)}")
+                raise SettingError(f"unknown scenario {s!r}; defined: {', '.join(names)}")
         labels = [e.label for e in self.tuning]
         if len(set(labels)) != len(labels):
-            raise GridError(f"estimator labels must be unique, got {labels}")
+            raise SettingError(f"estimator labels must be unique, got {labels}")
         samples = [s.name for s in self.samples()]
         if len(set(samples)) != len(samples):
-            raise GridError(f"sample names must be unique, got {samples}")
-        if self.engine not in ("fast", "control"):
-            raise GridError(f"engine must be 'fast' or 'control', got {self.engine!r}")
+            raise SettingError(f"sample names must be unique, got {samples}")
+        choice("engine", self.engine, ("fast", "control"))
 
     # -- derived views -------------------------------------------------------------------------
     def samples(self) -> tuple[SampleSpec, ...]:
@@ -527,7 +522,7 @@ def profile(name: str) -> Grid:
     try:
         return PROFILES[name]
     except KeyError:
-        raise GridError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}") from None
+        raise SettingError(f"unknown profile {name!r}; choose one of {', '.join(PROFILES)}") from None
 
 
 # -- TOML -------------------------------------------------------------------------------------------
@@ -544,10 +539,10 @@ _TUPLE_KEYS = {"snr_db", "seeds", "paper_cases", "c_range", "k_range", "scenario
 
 def _check_keys(path: Path, where: str, table: dict, allowed) -> None:
     if not isinstance(table, dict):
-        raise GridError(f"{path}: {where} must be a table")
+        raise SettingError(f"{path}: {where} must be a table")
     bad = sorted(set(table) - set(allowed))
     if bad:
-        raise GridError(f"{path}: unknown key(s) {bad} in {where}; allowed: {sorted(allowed)}")
+        raise SettingError(f"{path}: unknown key(s) {bad} in {where}; allowed: {sorted(allowed)}")
 
 
 def load_grid(path: str | Path, base: Grid) -> Grid:
@@ -556,18 +551,33 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
     ``[[scenario]]`` and ``[[estimator]]`` entries replace the definitions of the same name/label
     and add the others; ``[[sample]]`` entries are added to the samples.
 
+    Parameters
+    ----------
+    path : path
+        The TOML file.
+    base : Grid
+        The grid it changes (a profile).
+
+    Returns
+    -------
+    Grid
+
     Raises
     ------
-    GridError
-        Missing or malformed file, unknown keys, invalid values.
+    microgrip.errors.InputError
+        A missing or unreadable file, or not TOML.
+    microgrip.errors.SettingError
+        Unknown keys, invalid values (the message starts with the file's name).
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
-        raise GridError(f"{path}: no such grid file") from None
+        raise InputError(f"{path}: no such grid file") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the grid file ({exc.strerror or exc})") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise GridError(f"{path}: not valid TOML ({exc})") from None
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
     _check_keys(path, "the file", data, {"grid", "sample", "scenario", "estimator"})
     changes: dict[str, Any] = {}
     table = data.get("grid", {})
@@ -576,7 +586,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
         attr = _GRID_KEYS[key]
         if attr in _TUPLE_KEYS:
             if not isinstance(value, list):
-                raise GridError(f"{path}: [grid] {key} must be a list, got {value!r}")
+                raise SettingError(f"{path}: [grid] {key} must be a list, got {value!r}")
             value = tuple(value)
         changes[attr] = value
     try:
@@ -585,7 +595,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
             for i, s in enumerate(data["sample"]):
                 _check_keys(path, f"[[sample]] #{i + 1}", s, {"name", "c", "k"})
                 if not {"name", "c", "k"} <= set(s):
-                    raise GridError(f"{path}: [[sample]] #{i + 1} needs name, c (N s/m) and k (N/m)")
+                    raise SettingError(f"{path}: [[sample]] #{i + 1} needs name, c (N s/m) and k (N/m)")
                 extra.append(SampleSpec(s["name"], s["c"], s["k"], "user"))
             changes["extra_samples"] = base.extra_samples + tuple(extra)
         if "scenario" in data:
@@ -594,14 +604,14 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
             for i, s in enumerate(data["scenario"]):
                 _check_keys(path, f"[[scenario]] #{i + 1}", s, allowed)
                 if "name" not in s:
-                    raise GridError(f"{path}: [[scenario]] #{i + 1} needs a name")
+                    raise SettingError(f"{path}: [[scenario]] #{i + 1} needs a name")
                 kw = dict(s)
                 if "switch" in kw:
                     kw["switch"] = tuple(kw["switch"])
                 if "mismatch" in kw:
                     if not isinstance(kw["mismatch"], dict):
-                        raise GridError(f"{path}: [[scenario]] {s['name']!r}: mismatch must be a table "
-                                        f"such as {{ I2 = 1.1 }}")
+                        raise SettingError(f"{path}: [[scenario]] {s['name']!r}: mismatch must be a table "
+                                           f"such as {{ I2 = 1.1 }}")
                     kw["mismatch"] = tuple(kw["mismatch"].items())
                 defs[s["name"]] = Scenario(**kw)
             changes["scenario_defs"] = tuple(defs.values())
@@ -611,20 +621,20 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
             for i, e in enumerate(data["estimator"]):
                 _check_keys(path, f"[[estimator]] #{i + 1}", e, allowed)
                 if "name" not in e:
-                    raise GridError(f"{path}: [[estimator]] #{i + 1} needs a name (a registered estimator)")
+                    raise SettingError(f"{path}: [[estimator]] #{i + 1} needs a name (a registered estimator)")
                 kw = dict(e)
                 settings = kw.get("settings", {})
                 if not isinstance(settings, dict):
-                    raise GridError(f"{path}: [[estimator]] {e['name']!r}: settings must be a table")
+                    raise SettingError(f"{path}: [[estimator]] {e['name']!r}: settings must be a table")
                 kw["settings"] = tuple(settings.items())
                 spec = EstimatorSpec(**kw)
                 specs[spec.label] = spec
             changes["tuning"] = tuple(specs.values())
         grid = replace(base, **changes)
     except TypeError as exc:
-        raise GridError(f"{path}: {exc}") from None
-    except GridError as exc:
+        raise SettingError(f"{path}: {exc}") from None
+    except SettingError as exc:
         if str(exc).startswith(f"{path}:"):
             raise
-        raise GridError(f"{path}: {exc}") from None
+        raise SettingError(f"{path}: {exc}") from None
     return grid

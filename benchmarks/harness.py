@@ -33,11 +33,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from microgrip.errors import MicrogripError
 from microgrip.measure import Noise, apply_noise
 from microgrip.params import GripperParams, ParameterError
 
 from . import metrics
-from .grid import PROFILES, EstimatorSpec, Grid, GridError, SampleSpec, Scenario, load_grid, profile
+from .grid import PROFILES, EstimatorSpec, Grid, SampleSpec, Scenario, load_grid, profile
 
 __all__ = ["bench_command", "run_grid", "resolve_estimators", "plan", "run_job", "Job", "Part", "BenchResult",
            "BenchError", "SCHEMA_VERSION"]
@@ -638,7 +639,7 @@ def bench_command(argv: list[str]) -> int:
                 raise BenchError("--scheduler needs Dask: pip install microgrip[cluster]") from None
         if args.out.exists() and not args.out.is_dir():
             raise BenchError(f"--out {args.out} exists and is not a directory")
-    except (GridError, BenchError) as exc:
+    except (MicrogripError, BenchError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     try:

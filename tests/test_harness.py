@@ -10,9 +10,10 @@ import pytest
 
 import estimators
 from benchmarks import harness
-from benchmarks.grid import PROFILES, SCENARIOS, EstimatorSpec, Grid, GridError, load_grid, profile, random_tissues
+from benchmarks.grid import PROFILES, SCENARIOS, EstimatorSpec, Grid, load_grid, profile, random_tissues
 from benchmarks.metrics import TIMING_COLUMNS
 from estimators.base import Estimator, register
+from microgrip.errors import InputError, SettingError
 
 
 class BatchLeastSquares(Estimator):
@@ -251,17 +252,24 @@ def test_cli_scheduler_without_dask(tmp_path, capsys, monkeypatch):
 def test_grid_file_errors_name_the_problem(tmp_path):
     f = tmp_path / "g.toml"
     f.write_text("[grid]\nsnr_db = 40\n")
-    with pytest.raises(GridError, match="snr_db must be a list"):
+    with pytest.raises(SettingError, match="snr_db must be a list"):
         load_grid(f, profile("quick"))
     f.write_text("[grid]\nscenarios = ['nope']\n")
-    with pytest.raises(GridError, match="unknown scenario 'nope'"):
+    with pytest.raises(SettingError, match="unknown scenario 'nope'"):
         load_grid(f, profile("quick"))
     f.write_text("[[sample]]\nname = 'x'\nc = -1.0\nk = 1.0\n")
-    with pytest.raises(GridError, match="c must be > 0"):
+    with pytest.raises(SettingError, match=r"g.toml: SampleSpec.c must be > 0 N s/m, got -1.0"):
+        load_grid(f, profile("quick"))
+    f.write_text("[grid]\nseeds = [0, true]\n")
+    with pytest.raises(SettingError, match="seeds must be an integer, got True"):
         load_grid(f, profile("quick"))
     f.write_text("[grid\n")
-    with pytest.raises(GridError, match="not valid TOML"):
+    with pytest.raises(InputError, match="not valid TOML"):
         load_grid(f, profile("quick"))
+    with pytest.raises(InputError, match="no such grid file"):
+        load_grid(tmp_path / "missing.toml", profile("quick"))
+    with pytest.raises(InputError, match="cannot read"):
+        load_grid(tmp_path, profile("quick"))  # a folder
 
 
 def test_profiles_cover_the_issue():
@@ -272,7 +280,7 @@ def test_profiles_cover_the_issue():
     assert len(full.samples()) >= 100 and len(full.seeds) >= 10
     assert set(full.snr_db) == {math.inf, 60.0, 40.0, 20.0}
     assert paper.duration == 10.0 and [s.name for s in paper.samples()] == ["paper-1", "paper-2", "paper-3"]
-    with pytest.raises(GridError, match="unknown profile"):
+    with pytest.raises(SettingError, match="unknown profile"):
         profile("nope")
 
 
@@ -287,8 +295,14 @@ def test_random_tissues_are_seeded_log_uniform_and_prefix_stable():
 
 
 def test_estimator_spec_validation():
-    with pytest.raises(GridError, match="decimate"):
+    with pytest.raises(SettingError, match="decimate must be >= 1, got 0"):
         EstimatorSpec("rls", decimate=0)
-    with pytest.raises(GridError, match="max_seeds"):
+    with pytest.raises(SettingError, match="max_seeds"):
         EstimatorSpec("rls", max_seeds=0)
+    with pytest.raises(SettingError, match="decimate must be an integer"):
+        EstimatorSpec("rls", decimate=True)
+    with pytest.raises(SettingError, match=r"switch_at \(a fraction of the run\) must be < 1"):
+        Grid(switch_at=1.0)
+    with pytest.raises(SettingError, match="Excitation.f_max must be >= 10.0 Hz"):
+        Grid(excitation=replace(Grid().excitation, f_min=10.0, f_max=5.0))
     assert EstimatorSpec("rls", settings=(("lam", 0.9),)).kwargs == {"lam": 0.9}
