@@ -1,15 +1,21 @@
-"""benchmarks.harness and benchmarks.grid: a tiny sweep, rerun, resume, Dask, and the CLI's errors."""
+"""benchmarks.harness, .plan, .execute, .store, .cli and .grid: a tiny sweep, rerun, resume, a results
+store that runs no code, Dask, and the CLI's errors."""
 
+import json
 import math
+import pickle
+import shutil
 import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
 import estimators
-from benchmarks import harness
+from benchmarks import execute, harness, plan, store
+from benchmarks.cli import bench_command
 from benchmarks.grid import PROFILES, SCENARIOS, EstimatorSpec, Grid, load_grid, profile, random_tissues
 from benchmarks.metrics import TIMING_COLUMNS
 from estimators.base import Estimator, register
@@ -113,7 +119,7 @@ def test_resume_recomputes_only_missing_parts(first_run, tmp_path):
     out = tmp_path / "c"
     out.mkdir()
     (out / "parts").mkdir()
-    parts = sorted((first_run.out / "parts").glob("*.pkl"))
+    parts = sorted((first_run.out / "parts").glob("*.json"))
     for p in parts[2:]:  # an interrupted run: all but two parts were written
         (out / "parts" / p.name).write_bytes(p.read_bytes())
     res = harness.run_grid(TINY, out, jobs=1, progress=False)
@@ -127,7 +133,7 @@ def test_resume_recomputes_only_missing_parts(first_run, tmp_path):
 
 def test_interrupted_run_leaves_parts_and_no_report(tmp_path, monkeypatch):
     out = tmp_path / "d"
-    real = harness.run_job
+    real = execute.run_job
     calls = []
 
     def flaky(job, done=frozenset()):
@@ -136,12 +142,13 @@ def test_interrupted_run_leaves_parts_and_no_report(tmp_path, monkeypatch):
         calls.append(job.key)
         return real(job, done)
 
-    monkeypatch.setattr(harness, "run_job", flaky)
+    monkeypatch.setattr(execute, "run_job", flaky)
     with pytest.raises(KeyboardInterrupt):
         harness.run_grid(TINY, out, jobs=1, progress=False)
-    written = list((out / "parts").glob("*.pkl"))
+    written = list((out / "parts").glob("*.json"))
     assert written and not (out / "runs.csv").exists()
-    monkeypatch.setattr(harness, "run_job", real)
+    assert not list((out / "parts").glob(".*.tmp"))
+    monkeypatch.setattr(execute, "run_job", real)
     res = harness.run_grid(TINY, out, jobs=1, progress=False)
     assert res.reused == len(written) and res.computed > 0
 
@@ -155,8 +162,151 @@ def test_dask_cluster_gives_the_local_numbers(first_run, tmp_path):
     pd.testing.assert_frame_equal(_text(first_run.out / "runs.csv", TIMING), _text(res.out / "runs.csv", TIMING))
 
 
+# -- the results store: data only, checked on load ------------------------------------------------
+class _Planted:
+    """Unpickling this creates ``marker``: a pickle that runs code."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _planted_pickle(marker) -> bytes:
+    return pickle.dumps({"seeds": (0,), "rows": [_Planted(marker)], "curve": None})
+
+
+def _copy_parts(first_run, out) -> list[Path]:
+    (out / "parts").mkdir(parents=True)
+    for p in (first_run.out / "parts").glob("*.json"):
+        shutil.copy(p, out / "parts" / p.name)
+    return sorted((out / "parts").glob("*.json"))
+
+
+def test_planted_pickle_is_never_unpickled(first_run, tmp_path):
+    live = tmp_path / "proof"
+    pickle.loads(_planted_pickle(live))  # the plant is live: unpickling it runs code
+    assert live.exists()
+    marker = tmp_path / "pwned"
+    out = tmp_path / "shared"
+    parts = _copy_parts(first_run, out)
+    # a pickle named like an old part, with its JSON gone; another one in place of a JSON part
+    parts[0].unlink()
+    parts[0].with_suffix(".pkl").write_bytes(_planted_pickle(marker))
+    parts[1].write_bytes(_planted_pickle(marker))
+    res = harness.run_grid(TINY, out, jobs=1, progress=False)
+    assert not marker.exists()
+    assert res.computed == 2 and res.reused == len(parts) - 2
+    assert len(res.notes) == 2
+    assert any(f"parts/{parts[1].name}" in n and "not JSON" in n for n in res.notes)
+    assert any("1 pickled part file(s)" in n for n in res.notes)
+    assert json.loads(parts[0].read_text())["key"] == parts[0].stem  # recomputed as JSON
+    pd.testing.assert_frame_equal(_text(first_run.out / "runs.csv", TIMING), _text(out / "runs.csv", TIMING))
+
+
+def _truncated(path, others):
+    text = path.read_text()
+    path.write_text(text[: len(text) // 2])
+    return "truncated or not JSON"
+
+
+def _wrong_key(path, others):
+    path.write_bytes(others[0].read_bytes())  # a valid part file, of another part
+    return f"holds part '{others[0].stem}', not '{path.stem}'"
+
+
+def _old_schema(path, others):
+    doc = json.loads(path.read_text())
+    path.write_text(json.dumps({**doc, "schema": store.SCHEMA_VERSION - 1}))
+    return f"schema {store.SCHEMA_VERSION - 1}, this microgrip reads schema {store.SCHEMA_VERSION}"
+
+
+def _foreign(path, others):
+    path.write_text('{"hello": "world"}')
+    return "not a microgrip part file"
+
+
+def _bad_column(path, others):
+    doc = json.loads(path.read_text())
+    doc["rows"][0]["c_hat"] = "0.1; import os"
+    path.write_text(json.dumps(doc))
+    return "['c_hat'] must be numbers"
+
+
+def _missing_column(path, others):
+    doc = json.loads(path.read_text())
+    del doc["rows"][0]["k_rel_err"]
+    path.write_text(json.dumps(doc))
+    return "misses column(s) ['k_rel_err']"
+
+
+@pytest.mark.parametrize("damage", [_truncated, _wrong_key, _old_schema, _foreign, _bad_column, _missing_column])
+def test_unusable_part_is_noted_once_and_recomputed(first_run, tmp_path, caplog, damage):
+    out = tmp_path / "damaged"
+    parts = _copy_parts(first_run, out)
+    why = damage(parts[3], parts[4:])
+    with caplog.at_level("WARNING", logger="benchmarks"):
+        res = harness.run_grid(TINY, out, jobs=1, progress=False)
+    assert res.computed == 1 and res.reused == len(parts) - 1
+    assert len(res.notes) == 1 and [r.getMessage() for r in caplog.records] == res.notes
+    note = res.notes[0]
+    assert f"ignoring parts/{parts[3].name}: " in note and why in note and "\n" not in note
+    assert json.loads((out / "manifest.json").read_text())["notes"] == res.notes
+    pd.testing.assert_frame_equal(_text(first_run.out / "runs.csv", TIMING), _text(out / "runs.csv", TIMING))
+    pd.testing.assert_frame_equal(_text(first_run.out / "summary.csv", ["us_per_update"]),
+                                  _text(out / "summary.csv", ["us_per_update"]))
+    # the recomputed file is good again: nothing to note on the next run
+    assert harness.run_grid(TINY, out, jobs=1, progress=False).notes == []
+
+
+def test_cli_prints_one_warning_line_per_unusable_part(first_run, tmp_path, capsys, monkeypatch):
+    out = tmp_path / "cli"
+    parts = _copy_parts(first_run, out)
+    parts[0].write_text("")
+    monkeypatch.setattr("benchmarks.cli.profile", lambda name: TINY)
+    assert harness.bench_command(["--out", str(out), "--jobs", "1", "--quiet"]) == 0
+    warnings = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("microgrip bench: warning:")]
+    assert len(warnings) == 1 and f"parts/{parts[0].name}" in warnings[0]
+
+
+def test_part_round_trip_is_exact():
+    part = plan.Part("k" * 20, SCENARIOS[0], 40.0, (3, 1), EstimatorSpec("rls"), object, True)
+    cols = execute.row_columns((0.05,))
+    full = {c: 0.1 + i / 7 for i, c in enumerate(cols)}
+    full.update(error="", grip="ok: holds", n_updates=np.int64(981), identifiable_c=np.bool_(True),
+                identifiable_k=False, c_hat=math.nan, k_hat=math.inf, c_bias=-math.inf, dt_s=np.float64(5e-4))
+    rows = [full, {"dt_s": 1e-300, "error": "ValueError: bad", "grip": ""}]
+    curve = pd.DataFrame({"t": [0.0, 0.1], "c_rel_err": [math.nan, 1 / 3], "k_rel_err": [math.inf, -2e-17]})
+    text = store.encode_part(part.key, {"seeds": part.seeds, "rows": rows, "curve": curve})
+    back = store.decode_part(text, part, cols)
+    assert back["seeds"] == (3, 1)
+    assert [list(r) for r in back["rows"]] == [list(r) for r in rows]  # column order kept
+    assert back["rows"][0]["n_updates"] == 981 and type(back["rows"][0]["n_updates"]) is int
+    assert back["rows"][0]["identifiable_c"] is True and math.isnan(back["rows"][0]["c_hat"])
+    assert all(back["rows"][0][c] == v for c, v in full.items() if c != "c_hat")
+    pd.testing.assert_frame_equal(back["curve"], curve)
+    with pytest.raises(InputError, match="seeds"):
+        store.decode_part(text, replace(part, seeds=(1, 3)), cols)
+    with pytest.raises(InputError, match="unknown column"):
+        store.decode_part(text, part, [c for c in cols if c != "c_hat"])
+    with pytest.raises(InputError, match="keeps none"):
+        store.decode_part(text, replace(part, curve=False), cols)
+
+
+def test_no_file_is_ever_unpickled():
+    """No module of the tool reads a file with pickle (joblib pickles in memory only)."""
+    root = Path(__file__).resolve().parents[1]
+    banned = ("pickle.load", "read_pickle", "joblib.load", "allow_pickle=True", "import pickle", "import dill",
+              "import cloudpickle")
+    for pkg in ("microgrip", "estimators", "benchmarks"):
+        for f in (root / pkg).rglob("*.py"):
+            text = f.read_text()
+            assert not [b for b in banned if b in text], f
+
+
 def test_registered_estimators_join_by_default():
-    specs = harness.resolve_estimators(replace(TINY, estimators=None))
+    specs = plan.resolve_estimators(replace(TINY, estimators=None))
     labels = [s.label for s, _ in specs]
     assert "user-ls" in labels and "rls" in labels and "rls-0.9995" in labels
     assert set(estimators.available()) <= {s.name for s, _ in specs}
@@ -194,7 +344,7 @@ settings = {{ lam = 0.95 }}
 
 def test_cli_runs_a_grid_file(tmp_path, capsys):
     out = tmp_path / "out"
-    assert harness.bench_command(["--profile", "quick", "--grid", str(_tiny_toml(tmp_path)), "--out", str(out),
+    assert bench_command(["--profile", "quick", "--grid", str(_tiny_toml(tmp_path)), "--out", str(out),
                                   "--jobs", "1", "--quiet"]) == 0
     runs = pd.read_csv(out / "runs.csv")
     assert set(runs["sample"]) == {"paper-1", "liver"}
@@ -212,7 +362,7 @@ def test_cli_runs_a_grid_file(tmp_path, capsys):
 def test_cli_bad_arguments_exit_2_with_one_line_and_no_output(tmp_path, capsys, argv, message):
     out = tmp_path / "never"
     args = argv if argv == [] else [*argv, "--out", str(out)]
-    assert harness.bench_command(args) == 2
+    assert bench_command(args) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("microgrip bench: error:") and "\n" not in err
     if message:
@@ -233,7 +383,7 @@ def test_cli_bad_grid_files(tmp_path, capsys, extra, message):
     if "nope" in extra:
         f.write_text(f.read_text().replace('estimators = ["rls", "rls-fast"]', 'estimators = ["nope"]'))
     out = tmp_path / "never"
-    assert harness.bench_command(["--grid", str(f), "--out", str(out)]) == 2
+    assert bench_command(["--grid", str(f), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("microgrip bench: error:") and "\n" not in err
     if message:
@@ -244,7 +394,7 @@ def test_cli_bad_grid_files(tmp_path, capsys, extra, message):
 def test_cli_scheduler_without_dask(tmp_path, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "dask.distributed", None)  # import fails as if not installed
     out = tmp_path / "never"
-    assert harness.bench_command(["--scheduler", "tcp://127.0.0.1:1", "--out", str(out)]) == 2
+    assert bench_command(["--scheduler", "tcp://127.0.0.1:1", "--out", str(out)]) == 2
     assert "pip install microgrip[cluster]" in capsys.readouterr().err
     assert not out.exists()
 
