@@ -41,7 +41,7 @@ from .plan import Part
 __all__ = ["SCHEMA_VERSION", "FORMAT", "PartStore", "atomic_write", "atomic_text", "encode_part", "decode_part"]
 
 #: Version of the part file's layout; a file of another version is recomputed.
-#: 3: JSON (1, 2 were pickles, never read).
+#: 3: JSON. (1 and 2 were pickle files; they are never opened now.)
 SCHEMA_VERSION = 3
 #: The ``format`` tag of a part file.
 FORMAT = "microgrip-bench-part"
