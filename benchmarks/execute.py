@@ -59,11 +59,21 @@ def _make_estimator(part: Part, told: dict | None = None):
     return part.estimator(**{**part.spec.kwargs, **(told or {})})
 
 
+def _record(data: pd.DataFrame):
+    from microgrip.records import record_from_frame
+
+    return record_from_frame(data, source="bench data")
+
+
 def _estimate(est, data: pd.DataFrame, believed: GripperParams, diff) -> pd.DataFrame:
     """The estimate history of ``est`` fed ``data`` (the estimator runner's public contract)."""
+    from estimators.calibration import calibrate
     from estimators.runner import run
 
-    return run(est, data, believed, differentiator=diff)
+    rec = _record(data)
+    cal = calibrate(rec, believed, hold="cubic", fit=False)
+    return run(est, rec, believed, calibration=cal, derivatives="measured" if rec.has_derivatives else "derive",
+               differentiator=diff, bound=False)
 
 
 # -- one job (runs in a worker) -----------------------------------------------------------------
@@ -72,6 +82,8 @@ def _measured(clean: pd.DataFrame, measurement: str, snr_db: float, seed: int
     """What the estimator is given (noisy angles, and the exact derivatives in exact-state), and
     the noise std on (theta2, theta4) in rad (None when noise-free)."""
     cols = list(STATE_COLUMNS if measurement == "exact-state" else ANGLE_COLUMNS)
+    if measurement == "exact-state":  # an ideal rate sensor: the simulator's exact derivatives
+        clean = clean.assign(**{c: clean[f"{c}_true"] for c in STATE_COLUMNS[len(ANGLE_COLUMNS):]})
     if math.isinf(snr_db):
         return clean[cols], None
     noise = Noise.angles(snr_db, seed)
@@ -100,7 +112,9 @@ class _Reg:
 def _regression(data: pd.DataFrame, truth: pd.DataFrame, gripper: GripperParams, diff, joints: str) -> _Reg:
     from microgrip.regressors import build_regression
 
-    reg = build_regression(data, gripper, joints=joints, differentiator=diff)
+    rec = _record(data)
+    reg = build_regression(rec, gripper, joints=joints, differentiator=diff,
+                           derivatives="measured" if rec.has_derivatives else "derive")
     tt = truth["t"].to_numpy(float)
     c_true, k_true = truth["c_true"].to_numpy(float), truth["k_true"].to_numpy(float)
     c = metrics.truth_at(tt, c_true, reg.t)

@@ -45,8 +45,6 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         Run the output-error fit (default). False: only the model-free noise floor, and the given
         hold (or 'zoh').
     """
-    from .oe import fit_output_error
-
     g = gripper if gripper is not None else GripperParams()
     if hold is not None:
         choice("hold", hold, HOLDS)
@@ -55,6 +53,8 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     if not fit:
         how["torque_hold"] = "given" if hold else "assumed zoh (not inferred)"
         return Calibration(sigma_theta=floor, hold=hold or "zoh", rate=record.rate, how=how)
+    from .oe import fit_output_error
+
     candidates = (hold,) if hold else HOLDS
     fits = {}
     start = None

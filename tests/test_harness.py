@@ -18,15 +18,19 @@ from benchmarks import execute, harness, plan, store
 from benchmarks.cli import bench_command
 from benchmarks.grid import PROFILES, SCENARIOS, EstimatorSpec, Grid, load_grid, profile, random_tissues
 from benchmarks.metrics import TIMING_COLUMNS
-from estimators.base import Estimator, register
+from estimators.base import RegressionEstimator, register
 from microgrip.errors import InputError, SettingError
 
 
-class BatchLeastSquares(Estimator):
+class BatchLeastSquares(RegressionEstimator):
     """A user's estimator (growing-window least squares), registered from outside the package."""
 
     def __init__(self, *, ridge: float = 0.0):
         self._settings = {"ridge": ridge}
+
+    @property
+    def joints(self):
+        return "both"
 
     def reset(self, context):
         self._A = np.zeros((2, 2))
@@ -34,8 +38,8 @@ class BatchLeastSquares(Estimator):
         self._w = np.array([1e-9, 1e-7])
         self._e = np.full(2, np.nan)
 
-    def update(self, sample):
-        y, phi = np.atleast_1d(sample.y), np.atleast_2d(sample.phi)
+    def update(self, y, phi):
+        y, phi = np.atleast_1d(y), np.atleast_2d(phi)
         self._e = y - phi @ self._w
         s = np.abs(phi).max(axis=0) + 1e-300  # column scaling: c and k columns differ by decades
         self._A += (phi / s).T @ (phi / s)
@@ -295,10 +299,11 @@ def test_part_round_trip_is_exact():
 
 
 def test_no_file_is_ever_unpickled():
-    """No module of the tool reads a file with pickle (joblib pickles in memory only)."""
+    """No module of the tool reads a file with pickle (joblib pickles in memory only; the installed
+    conformance checks round-trip estimators through ``pickle.loads(pickle.dumps(...))`` in memory)."""
     root = Path(__file__).resolve().parents[1]
-    banned = ("pickle.load", "read_pickle", "joblib.load", "allow_pickle=True", "import pickle", "import dill",
-              "import cloudpickle")
+    banned = ("pickle.load(", "read_pickle", "joblib.load", "allow_pickle=True", "import dill",
+              "import cloudpickle", "Unpickler")
     for pkg in ("microgrip", "estimators", "benchmarks"):
         for f in (root / pkg).rglob("*.py"):
             text = f.read_text()
