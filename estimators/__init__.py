@@ -1,6 +1,6 @@
 """Pluggable estimators of the sample's parameters; importing this package registers the built-in ones."""
 
-from . import augmented, baselines, kalman, rls  # noqa: F401  (register "ekf", "ukf", "static", "kf", "rls")
+from . import augmented, baselines, kalman, oe, rls  # noqa: F401  (register "ekf", "ukf", "static", "kf", "oe", "rls")
 from .base import (
     BatchEstimator,
     BatchResult,
@@ -17,7 +17,7 @@ from .base import (
 )
 
 #: The estimators that ship with microgrip (the registry may hold more: user plugins).
-BUILTIN = ("rls", "kf", "ekf", "ukf", "static")
+BUILTIN = ("oe", "rls", "kf", "ekf", "ukf", "static")
 
 __all__ = ["BUILTIN", "Context", "BatchResult", "Estimator", "RegressionEstimator", "StateEstimator", "BatchEstimator",
            "EstimatorError", "register", "get", "create", "available", "convert_settings"]

@@ -18,7 +18,7 @@ from ._common import key_value
 __all__ = ["add_parser", "run", "DEFAULT_METHOD", "IDENTIFIABLE_REL"]
 
 #: The method used when ``--method`` is not given (see the README: why).
-DEFAULT_METHOD = "kf"
+DEFAULT_METHOD = "oe"
 #: A parameter whose 1-sigma bound exceeds this fraction of its value is "not identifiable".
 IDENTIFIABLE_REL = 0.25
 _SHORTCUTS = {"lam": "lam", "p0": "p0", "q": "q", "r": "r", "sigma_theta": "sigma_theta"}
@@ -58,7 +58,20 @@ def _settings(args, method: str) -> dict:
 
 
 def _fmt_pct(rel: float) -> str:
-    return f"{100 * rel:.2g} %" if math.isfinite(rel) else "inf"
+    return f"{100 * rel:.2g} %" if math.isfinite(rel) else "infinite"
+
+
+_UNITS = {"c": "N s/m", "k": "N/m", "b": "N s/m^(n+1)", "n": "", "k_e": "N/m", "k_m": "N/m", "c_m": "N s/m"}
+
+
+def verdicts(names, values, crlb, threshold: float = IDENTIFIABLE_REL) -> dict[str, float]:
+    """Relative 1-sigma bound of each parameter that the record cannot determine (> threshold)."""
+    out = {}
+    for p, v, b in zip(names, values, crlb, strict=True):
+        rel = abs(b / v) if (math.isfinite(b) and v != 0 and math.isfinite(v)) else math.inf
+        if not rel <= threshold:
+            out[p] = rel
+    return out
 
 
 def run(args) -> int:
@@ -66,6 +79,8 @@ def run(args) -> int:
     from estimators.calibration import calibrate
     from estimators.runner import run as run_estimator
 
+    from .. import __version__
+    from ..errors import NotIdentifiableError
     from ..params import GripperParams, load_toml
     from ..records import check_output, read_record, write_csv, write_json
 
@@ -85,6 +100,8 @@ def run(args) -> int:
     if args.out:
         check_output(args.out, inputs, "--out")
         sidecar = Path(args.out).with_suffix(".json")
+        if sidecar == Path(args.out):
+            sidecar = Path(str(args.out) + ".json")
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
@@ -92,29 +109,53 @@ def run(args) -> int:
     hist = run_estimator(est, record, gripper, calibration=cal, derivatives=args.derivatives)
     names = est.param_names
     if len(hist) == 0:
-        raise DivergedError(f"{method} produced no estimate from {args.data}")
+        raise NotIdentifiableError(f"{method} produced no estimate from {args.data}: the record is too short")
     last = hist.iloc[-1]
     values = np.array([float(last[p]) for p in names])
     stds = np.array([float(last[f"{p}_std"]) for p in names])
-    if not np.all(np.isfinite(values) | np.isnan(values)) or np.any(np.abs(values[np.isfinite(values)]) > 1e30):
-        raise DivergedError(f"{method} diverged on {args.data}: its estimate is not finite; no output written "
-                            "(try --method oe, or give the angle noise with --sigma-theta)")
-    cols = ["t", *names, *(f"{p}_std" for p in names)]
-    out = hist[cols]
+    crlb = np.array([float(last.get(f"{p}_crlb", math.nan)) for p in names])
+    est_cols = hist[list(names)].to_numpy()
+    estimated = ~np.all(np.isnan(est_cols), axis=0)  # a parameter a method does not estimate is all-NaN
+    if not np.all(np.isfinite(values[estimated])) or np.any(np.abs(values[estimated]) > 1e30):
+        raise DivergedError(f"{method} diverged on {args.data}: its final estimate is not finite; nothing written "
+                            "(the default method, oe, is the robust reference)")
+    unknown = verdicts([p for p, e in zip(names, estimated, strict=True) if e], values[estimated], crlb[estimated])
+    if unknown and len(unknown) == int(estimated.sum()):
+        bounds = ", ".join(f"{p} +-{_fmt_pct(r)}" for p, r in unknown.items())
+        raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record (1-sigma bounds "
+                                   f"{bounds}): it needs excitation that moves the jaws (a dither on tau2), or more "
+                                   "samples")
+    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names)]
+    out = hist[[c for c in cols if c in hist.columns]]
+    summary = {
+        "microgrip": __version__, "record": str(args.data), "method": method, "settings": est.settings,
+        "calibration": cal.to_dict(), "time_s": float(last.t),
+        "estimate": {p: float(v) for p, v in zip(names, values, strict=True)},
+        "std": {p: float(v) for p, v in zip(names, stds, strict=True)},
+        "crlb": {p: float(v) for p, v in zip(names, crlb, strict=True)},
+        "identifiable": {p: bool(e and p not in unknown) for p, e in zip(names, estimated, strict=True)},
+        "floored_to_bound_rows": int(hist.attrs.get("floored", 0)),
+    }
     if args.out:
         write_csv(out, args.out, inputs=inputs, what="--out")
-        write_json({"record": str(args.data), "method": method, "settings": est.settings,
-                    "calibration": cal.to_dict(),
-                    "estimate": {p: float(v) for p, v in zip(names, values, strict=True)},
-                    "std": {p: float(s) for p, s in zip(names, stds, strict=True)}},
-                   sidecar, inputs=inputs, what="--out's sidecar")
+        write_json(summary, sidecar, inputs=inputs, what="--out's sidecar")
     if not args.quiet:
         s2, s4 = cal.sigma_theta
-        print(f"calibration: angle noise {s2:.3g}, {s4:.3g} rad; torque hold {cal.hold}; {cal.rate:.6g} Hz")
-    units = {"c": "N s/m", "k": "N/m"}
-    parts = [f"{p} = {v:.6g} +- {s:.2g} {units.get(p, '')}".rstrip() for p, v, s in zip(names, values, stds,
-                                                                                         strict=True)]
-    print(f"{method}: " + ", ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
+        print(f"calibration: angle noise {s2:.3g} rad (theta2), {s4:.3g} rad (theta4); torque hold {cal.hold}; "
+              f"{cal.rate:.6g} Hz")
+        for key in ("sigma_theta", "torque_hold"):
+            if key in cal.how:
+                print(f"  {key}: {cal.how[key]}")
+    parts = []
+    for p, v, sd, b, e in zip(names, values, stds, crlb, estimated, strict=True):
+        if not e:
+            continue
+        unit = _UNITS.get(p, "")
+        bound = f", bound {b:.2g}" if math.isfinite(b) else ""
+        parts.append(f"{p} = {v:.6g} +- {sd:.2g}{bound} {unit}".rstrip())
+    print(f"{method}: " + "; ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
+    for p, rel in unknown.items():
+        print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
     if args.out:
-        print(f"wrote {len(out)} rows to {args.out} and the calibration to {sidecar}")
+        print(f"wrote {len(out)} rows to {args.out} and the summary to {sidecar}")
     return 0
