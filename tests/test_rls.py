@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from estimators import Context, EstimatorError, Sample, create
-from estimators.rls import ForgettingFactorRLS
+from estimators.rls import ForgettingFactorRLS, _add_rank_one, _condition, _forget
 from microgrip.controller import OpenLoop
 from microgrip.params import GripperParams, paper_case
 from microgrip.regressors import build_regression
@@ -131,6 +131,70 @@ def test_windup_guard_bounds_p_when_excitation_is_lost():
     assert guarded.covariance[-1, 0, 0] <= 1.01 * p_c_rich  # c is not forgotten without excitation
     assert plain.covariance[-1, 0, 0] > 1e10 * p_c_rich  # exponential forgetting winds up
     np.testing.assert_allclose(guarded.estimate[-1], [1e-5, 1e-3], rtol=1e-6)
+
+
+def _p_of(ud):
+    d1, d2, u = ud
+    return np.array([[d1 + u * u * d2, u * d2], [u * d2, d2]])
+
+
+def _ud_of(P):
+    u = P[0, 1] / P[1, 1]
+    return np.array([P[0, 0] - u * u * P[1, 1], P[1, 1], u])
+
+
+def test_rank_one_update_of_the_factors():
+    rng = np.random.default_rng(10)
+    for _ in range(200):
+        A = rng.standard_normal((2, 2))
+        P = A @ A.T + 1e-3 * np.eye(2)
+        a, g = rng.standard_normal(2), rng.exponential()
+        ud = _ud_of(P)
+        _add_rank_one(ud, g, a[0], a[1])
+        np.testing.assert_allclose(_p_of(ud), P + g * np.outer(a, a), rtol=1e-10, atol=1e-12)
+
+
+def test_directional_forgetting_is_kulhavy_capped_at_the_prior():
+    """Scaled P <= I, any h: Kulhavy's inflation where it stays below the prior, else the
+    inflation along P h that brings the largest eigenvalue exactly to the prior."""
+    rng = np.random.default_rng(11)
+    n_capped = 0
+    for _ in range(3000):
+        Q = np.linalg.qr(rng.standard_normal((2, 2)))[0]
+        ev = np.sort(rng.uniform(0.0, 1.0, 2) ** rng.choice([1, 5, 20]))
+        if rng.random() < 0.3:
+            ev[1] = 1.0  # one direction still at the prior
+        ud = _ud_of(Q @ np.diag(ev) @ Q.T)
+        P = _p_of(ud)
+        h = rng.standard_normal(2) * 10.0 ** rng.uniform(-8, 8)
+        lam = rng.choice([0.5, 0.95, 0.99, 0.999])
+        _forget(ud, lam, True, h[0], h[1])
+        new = _p_of(ud)
+        v = P @ h
+        kulhavy = P + (1 - lam) / lam * np.outer(v, v) / (h @ v)
+        top = np.linalg.eigvalsh(new)[-1]
+        assert top <= 1.0 + 2e-13
+        if np.linalg.eigvalsh(kulhavy)[-1] <= 1.0 - 1e-9:
+            np.testing.assert_allclose(new, kulhavy, rtol=1e-8, atol=1e-14)
+        else:
+            n_capped += 1
+            assert top >= 1.0 - 1e-12  # capped at the prior, not below
+            added = new - P  # a rank-one inflation along P h
+            assert np.linalg.eigvalsh(added)[0] >= -1e-9 * np.abs(added).max() - 1e-15
+            w = np.array([-v[1], v[0]]) / np.hypot(*v)  # orthogonal to P h: untouched
+            np.testing.assert_allclose(added @ w, 0.0, atol=1e-9 * np.abs(added).max() + 1e-15)
+    assert n_capped > 500  # the cap was exercised
+
+
+def test_reconstructed_p_stays_numerically_positive_definite():
+    ud = np.array([1e-300, 0.4, 1.2])  # d1 lost in P11 = d1 + u^2 d2: singular as entries
+    top = np.linalg.eigvalsh(_p_of(ud))[-1]
+    _condition(ud, 1.0 + 1e-13, 1e-300)
+    P = _p_of(ud)
+    np.linalg.cholesky(P)
+    lo, hi = np.linalg.eigvalsh(P)
+    assert 0 < lo and hi == pytest.approx(top, rel=1e-14)  # only the least-known direction moved
+    assert np.linalg.det(P) / (P[0, 0] * P[1, 1]) >= 1e-12 * (1 - 1e-3)
 
 
 @pytest.fixture(scope="module")
