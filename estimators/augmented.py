@@ -47,6 +47,7 @@ from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, Unscen
 
 from microgrip import dynamics as _dynamics
 from microgrip import kinematics as _kinematics
+from microgrip._numba_cache import cached_jit
 from microgrip.params import GripperParams
 
 from .base import Context, Estimator, EstimatorError, Sample, register
@@ -58,7 +59,7 @@ __all__ = ["AugmentedEKF", "AugmentedUKF", "radau_step", "STATE_NAMES"]
 STATE_NAMES = ("theta2", "theta4", "theta2_dot", "theta4_dot", "log_c", "log_k")
 N_X, N_JAW = 6, 4
 
-_jit = numba.njit(cache=True, fastmath=False)
+_jit = cached_jit(fastmath=False)  # cached per user: microgrip._numba_cache
 
 
 # ---------------------------------------------------------------------------------------------

@@ -62,8 +62,9 @@ Stacked joints (``joints='both'``) are processed as sequential scalar updates of
 a sample, forgetting applied once per sample (along the most informative row, when
 directional).
 
-The inner loop is compiled with numba; :meth:`ForgettingFactorRLS.run_batch` runs it over a whole
-record and returns the history (the estimator keeps none).
+The inner loop is compiled with numba (cached per user, see :mod:`microgrip._numba_cache`);
+:meth:`ForgettingFactorRLS.run_batch` runs it over a whole record and returns the history (the
+estimator keeps none).
 """
 
 from __future__ import annotations
@@ -71,9 +72,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-import numba
 import numpy as np
 
+from microgrip._numba_cache import cached_jit
 from microgrip.regressors import JOINTS, joint_rows
 
 from .base import Context, Estimator, EstimatorError, Sample, register
@@ -107,7 +108,7 @@ class BatchResult(NamedTuple):
     residual: np.ndarray
 
 
-@numba.njit(cache=True)
+@cached_jit()
 def _row_update(theta, ud, h0, h1, y, dmin):
     """Bierman update of theta, U-D (``ud = [d1, d2, u12]``) by one row h, unit noise variance."""
     d1, d2, u = ud[0], ud[1], ud[2]
@@ -128,7 +129,7 @@ def _row_update(theta, ud, h0, h1, y, dmin):
     ud[2] = u - v1 * f2 / a1
 
 
-@numba.njit(cache=True)
+@cached_jit()
 def _add_rank_one(ud, g, a1, a2):
     """``U D U^T + g a a^T`` (g >= 0) in place: the Agee-Turner rank-one update of the U-D factors."""
     d1, d2, u = ud[0], ud[1], ud[2]
@@ -141,7 +142,7 @@ def _add_rank_one(ud, g, a1, a2):
     ud[0] = d1 + g1 * a1 * a1
 
 
-@numba.njit(cache=True)
+@cached_jit()
 def _forget(ud, lam, directional, h0, h1):
     """Forgetting before a sample: P / lam, or the capped directional inflation along ``P h``.
 
@@ -185,7 +186,7 @@ def _forget(ud, lam, directional, h0, h1):
         _add_rank_one(ud, g, e1, e2)
 
 
-@numba.njit(cache=True)
+@cached_jit()
 def _condition(ud, pmax, dmin):
     """Keep the P that the factors reconstruct numerically SPD and its largest eigenvalue <= pmax.
 
@@ -222,7 +223,7 @@ def _condition(ud, pmax, dmin):
     ud[1] = max(d2, dmin)
 
 
-@numba.njit(cache=True)
+@cached_jit()
 def rls_kernel(Y, Phi, scale, lam, directional, pmax, dmin, theta, ud, W, P, E):
     """Run the recursion over ``Y`` (n, m) and ``Phi`` (n, m, 2), updating ``theta``/``ud`` in place.
 
