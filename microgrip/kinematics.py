@@ -14,7 +14,8 @@ from numba.extending import register_jitable
 
 from .params import GripperParams
 
-__all__ = ["Chain", "chain", "deformation_rate", "contact_points", "chain_core", "u_dot_core"]
+__all__ = ["Chain", "chain", "deformation_rate", "contact_points", "chain_core", "u_dot_core",
+           "deformation_core", "deformation_grad_core"]
 
 
 class Chain(NamedTuple):
@@ -41,7 +42,56 @@ def chain_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
     return th3, u_tilde, u_tilde - u_hat, s2, s4
 
 
-@register_jitable
+@register_jitable(inline="always")
+def deformation_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
+    """(u, s2, s4) without th3: what the dynamics need, eqs (3)-(5) with no atan2.
+
+    s2 = l sin(th2~ - th3) = l (sin th2~ X - cos th2~ Y) / u~ (and s4 likewise), the same
+    numbers as :func:`chain_core` to round-off. No atan2 makes it cheaper and analytic for
+    complex arguments (complex-step derivatives pass straight through).
+    """
+    a2 = th2_hat + th2
+    a4 = th4_hat + th4
+    ca2, sa2 = np.cos(a2), np.sin(a2)
+    ca4, sa4 = np.cos(a4), np.sin(a4)
+    x = d - l * ca2 + l * ca4
+    y = l * sa4 - l * sa2
+    u_tilde = np.sqrt(x * x + y * y)
+    s2 = l * (sa2 * x - ca2 * y) / u_tilde
+    s4 = l * (sa4 * x - ca4 * y) / u_tilde
+    return u_tilde - u_hat, s2, s4
+
+
+@register_jitable(inline="always")
+def deformation_grad_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
+    """(u, s2, s4, ds2/dth2, ds2/dth4, ds4/dth2, ds4/dth4), analytic (m, m/rad, m/rad^2).
+
+    With N2 = l (sin a2 X - cos a2 Y), s2 = N2 / u~, du~/da2 = s2, du~/da4 = -s4::
+
+        dN2/da2 = l (cos a2 X + sin a2 Y) + l^2      dN2/da4 = -l^2 cos(a2 - a4)
+        dN4/da4 = l (cos a4 X + sin a4 Y) - l^2      dN4/da2 = +l^2 cos(a2 - a4)
+        ds2/da2 = (dN2/da2 - s2^2) / u~              ds2/da4 = (dN2/da4 + s2 s4) / u~
+        ds4/da2 = (dN4/da2 - s2 s4) / u~             ds4/da4 = (dN4/da4 + s4^2) / u~
+    """
+    a2 = th2_hat + th2
+    a4 = th4_hat + th4
+    ca2, sa2 = np.cos(a2), np.sin(a2)
+    ca4, sa4 = np.cos(a4), np.sin(a4)
+    x = d - l * ca2 + l * ca4
+    y = l * sa4 - l * sa2
+    u_tilde = np.sqrt(x * x + y * y)
+    inv = 1.0 / u_tilde
+    s2 = l * (sa2 * x - ca2 * y) * inv
+    s4 = l * (sa4 * x - ca4 * y) * inv
+    l2c = l * l * (ca2 * ca4 + sa2 * sa4)
+    s2_2 = (l * (ca2 * x + sa2 * y) + l * l - s2 * s2) * inv
+    s2_4 = (s2 * s4 - l2c) * inv
+    s4_2 = (l2c - s2 * s4) * inv
+    s4_4 = (l * (ca4 * x + sa4 * y) - l * l + s4 * s4) * inv
+    return u_tilde - u_hat, s2, s4, s2_2, s2_4, s4_2, s4_4
+
+
+@register_jitable(inline="always")
 def u_dot_core(s2, s4, th2_dot, th4_dot):
     """Deformation rate, eq (5): u_dot = s2 th2_dot - s4 th4_dot (m/s)."""
     return s2 * th2_dot - s4 * th4_dot

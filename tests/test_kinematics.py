@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from microgrip.kinematics import chain, contact_points, deformation_rate
+from microgrip.kinematics import chain, contact_points, deformation_core, deformation_grad_core, deformation_rate
 from microgrip.params import GripperParams
 
 rng = np.random.default_rng(7)
@@ -46,3 +46,29 @@ def test_closing_jaw2_compresses_and_symmetric_closing_keeps_bc_horizontal():
     assert chain(-1e-3, 0.0).u < 0
     ch = chain(-2e-3, 2e-3)
     assert abs(ch.th3) < 1e-14 and ch.u < 0
+
+
+def test_atan2_free_core_agrees_with_chain_to_round_off():
+    g = GripperParams()
+    ch = chain(TH2, TH4, g)
+    u, s2, s4 = deformation_core(TH2, TH4, g.d, g.l, g.th2_hat, g.th4_hat, g.u_hat)
+    np.testing.assert_allclose(s2, ch.s2, rtol=1e-13)
+    np.testing.assert_allclose(s4, ch.s4, rtol=1e-13)
+    # u = u~ - u_hat: both carry the round-off of u~ (~1.5e-4 m), ~1e-20 m
+    np.testing.assert_allclose(u, ch.u, rtol=0, atol=1e-12 * g.u_hat)
+
+
+def test_analytic_lever_arm_derivatives_match_complex_steps():
+    g = GripperParams()
+    geo = (g.d, g.l, g.th2_hat, g.th4_hat, g.u_hat)
+    out = deformation_grad_core(TH2, TH4, *geo)
+    u, s2, s4 = deformation_core(TH2, TH4, *geo)
+    np.testing.assert_array_equal(out[0], u)
+    np.testing.assert_allclose(out[1], s2, rtol=1e-15)
+    h = 1e-30
+    d2 = deformation_core(TH2 + 1j * h, TH4 + 0j, *geo)
+    d4 = deformation_core(TH2 + 0j, TH4 + 1j * h, *geo)
+    np.testing.assert_allclose(d2[0].imag / h, s2, rtol=1e-12)  # du/dth2 = s2
+    np.testing.assert_allclose(d4[0].imag / h, -s4, rtol=1e-12)  # du/dth4 = -s4
+    for got, want in ((out[3], d2[1]), (out[4], d4[1]), (out[5], d2[2]), (out[6], d4[2])):
+        np.testing.assert_allclose(got, want.imag / h, rtol=1e-10, atol=1e-12 * g.l)
