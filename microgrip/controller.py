@@ -28,14 +28,26 @@ import numpy as np
 from numba.extending import register_jitable
 
 from .dynamics import gripper_system
-from .kinematics import chain_core
+from .kinematics import deformation_core
+from .layout import (  # noqa: F401  (CP_* re-exported: their historical home)
+    CP_KG,
+    CP_KI,
+    CP_KP,
+    CP_TAUMAX,
+    CP_TT,
+    CP_UMIN,
+    CP_WF,
+    GP_D,
+    GP_L,
+    GP_TH2H,
+    GP_TH4H,
+    GP_UHAT,
+)
 from .params import GripperParams, ParameterError
 from .signals import Ramp, Signal, Zero
 
 __all__ = ["SafeGrip", "OpenLoop", "safe_grip_core", "controller_system", "closed_loop", "grip_status"]
 
-# Index of each setting in SafeGrip.as_array().
-CP_KP, CP_KI, CP_TT, CP_TAUMAX, CP_UMIN, CP_KG, CP_WF = range(7)
 #: Width of the compression guard's smooth onset, as a fraction of |u_min|.
 GUARD_WIDTH = 0.002
 #: Controller states: integrator (N m), filtered th4 (rad) and its rate (rad/s).
@@ -107,7 +119,7 @@ class SafeGrip:
         return Ramp(self.th4_ref, rise=self.ref_rise)
 
     def as_array(self) -> np.ndarray:
-        """Packed gains for the compiled kernels (order fixed by ``CP_*``)."""
+        """Packed gains for the compiled kernels (order fixed by ``layout.CP_*``)."""
         return np.array([self.kp, self.ki, self.tracking_time, self.tau_max, self.u_min, self.guard_gain,
                          self.filter_frequency])
 
@@ -133,7 +145,7 @@ def safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp):
     packed controller/gripper constants. Pure, vectorised and numba-compilable: the fast engine, python-control and the
     post-processing of a trajectory all run this same code.
     """
-    _, _, u, _, _ = chain_core(th2, th4, gp[0], gp[1], gp[2], gp[3], gp[4])
+    u, _, _ = deformation_core(th2, th4, gp[GP_D], gp[GP_L], gp[GP_TH2H], gp[GP_TH4H], gp[GP_UHAT])
     e = ref - th4f
     wf = cp[CP_WF]
     th4f_ddot = wf * wf * (th4 - th4f) - 2.0 * wf * th4f_dot
