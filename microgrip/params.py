@@ -2,7 +2,9 @@
 
 Everything here is a frozen dataclass validated on construction, so a bad value fails where it is
 written, with the name of the field, not deep inside a solver. python-control's ``params`` dicts
-are produced only at the boundary (:meth:`Tissue.as_params`).
+are produced only at the boundary (:meth:`Tissue.as_params`). The tissue models live in
+:mod:`microgrip.tissue`; ``Tissue`` is the paper's Kelvin-Voigt model
+(:class:`~microgrip.tissue.KelvinVoigt`) under its historical name.
 """
 
 from __future__ import annotations
@@ -12,6 +14,9 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
+
+from .errors import SettingError
+from .tissue import KelvinVoigt, TissueModel
 
 try:  # Python >= 3.11
     import tomllib
@@ -29,8 +34,12 @@ __all__ = [
 ]
 
 
-class ParameterError(ValueError):
-    """A physically impossible or malformed parameter (the message names the field)."""
+#: A physically impossible or malformed parameter (the message names the field). The historical
+#: name of :class:`~microgrip.errors.SettingError`, kept so that existing ``except`` clauses work.
+ParameterError = SettingError
+
+#: The paper's Kelvin-Voigt sample (c N s/m, k N/m); see :class:`microgrip.tissue.KelvinVoigt`.
+Tissue = KelvinVoigt
 
 
 def _check_positive(owner: str, name: str, value: float) -> None:
@@ -102,7 +111,7 @@ class GripperParams:
         return math.pi - self.th2_hat
 
     def as_array(self) -> np.ndarray:
-        """Packed constants for the compiled kernels (order fixed by ``dynamics.GP_*``)."""
+        """Packed constants for the compiled kernels (order fixed by ``layout.GP_*``)."""
         return np.array(
             [self.d, self.l, self.th2_hat, self.th4_hat, self.u_hat,
              self.I2, self.I4, self.k2, self.k4, self.c2, self.c4],
@@ -120,38 +129,16 @@ class GripperParams:
 
 
 @dataclass(frozen=True)
-class Tissue:
-    """Kelvin-Voigt sample between the contact points.
-
-    Parameters
-    ----------
-    c : float
-        Sample damping, N s/m (the paper prints "N m s/rad"; the numbers are used as printed).
-    k : float
-        Sample stiffness, N/m (the paper prints "N m/rad").
-    """
-
-    c: float
-    k: float
-
-    def __post_init__(self) -> None:
-        _check_positive("Tissue", "c", self.c)
-        _check_positive("Tissue", "k", self.k)
-
-    def as_params(self) -> dict[str, float]:
-        """python-control ``params`` for the gripper system."""
-        return {"c": float(self.c), "k": float(self.k)}
-
-
-@dataclass(frozen=True)
 class TissueSchedule:
     """Piecewise-constant tissue: ``tissues[i]`` holds from ``times[i]`` until ``times[i+1]``.
 
-    Use it when the jaw slides onto other tissue during a run. ``times[0]`` must be 0.
+    Use it when the jaw slides onto other tissue during a run. ``times[0]`` must be 0. The tissues
+    may be of any model of :mod:`microgrip.tissue`, one model throughout the schedule (the
+    state of a Zener sample would have no meaning for a Kelvin-Voigt one).
     """
 
     times: tuple[float, ...]
-    tissues: tuple[Tissue, ...]
+    tissues: tuple[TissueModel, ...]
 
     def __post_init__(self) -> None:
         if len(self.times) != len(self.tissues) or not self.times:
@@ -163,24 +150,42 @@ class TissueSchedule:
         ):
             raise ParameterError(f"TissueSchedule.times must be finite and increasing, got {self.times}")
         for t in self.tissues:
-            if not isinstance(t, Tissue):
-                raise ParameterError(f"TissueSchedule.tissues must hold Tissue objects, got {t!r}")
+            if not isinstance(t, TissueModel):
+                raise ParameterError(f"TissueSchedule.tissues must hold tissue models (Tissue, HuntCrossley, "
+                                     f"Zener), got {t!r}")
+        models = sorted({t.model for t in self.tissues})
+        if len(models) > 1:
+            raise ParameterError(f"TissueSchedule mixes tissue models {models}: use one model throughout a "
+                                 f"schedule (switch parameters, not models)")
 
     @classmethod
-    def constant(cls, tissue: Tissue) -> TissueSchedule:
+    def constant(cls, tissue: TissueModel) -> TissueSchedule:
         return cls((0.0,), (tissue,))
 
     @classmethod
-    def switch(cls, first: Tissue, second: Tissue, at: float) -> TissueSchedule:
+    def switch(cls, first: TissueModel, second: TissueModel, at: float) -> TissueSchedule:
         """``first`` until ``at`` seconds, then ``second``."""
         return cls((0.0, float(at)), (first, second))
 
+    @property
+    def model(self) -> str:
+        """The tissue model's name (``"kelvin-voigt"``, ``"hunt-crossley"``, ``"zener"``)."""
+        return self.tissues[0].model
+
+    def _index(self, t) -> np.ndarray:
+        return np.searchsorted(np.asarray(self.times), np.asarray(t, dtype=float), side="right") - 1
+
+    def parameters(self, t: np.ndarray) -> np.ndarray:
+        """Packed parameters (``len(t)``, n_params) in effect at each time in ``t`` (SI)."""
+        return np.array([tis.as_array() for tis in self.tissues])[self._index(t)]
+
     def values(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """True (c, k) at each time in ``t``."""
-        idx = np.searchsorted(np.asarray(self.times), np.asarray(t, dtype=float), side="right") - 1
-        c = np.array([tis.c for tis in self.tissues])[idx]
-        k = np.array([tis.k for tis in self.tissues])[idx]
-        return c, k
+        """True (c, k) at each time in ``t`` (Kelvin-Voigt schedules; others: :meth:`parameters`)."""
+        if self.model != KelvinVoigt.model:
+            raise ParameterError(f"TissueSchedule.values gives (c, k) of Kelvin-Voigt tissue; this schedule is "
+                                 f"{self.model}: use TissueSchedule.parameters(t)")
+        p = self.parameters(t)
+        return p[..., 0], p[..., 1]
 
 
 # The paper's three samples (section 5).
@@ -215,13 +220,13 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     if unknown:
         raise ParameterError(f"{path}: unknown table(s) {sorted(unknown)}; expected [gripper] and [tissue]")
 
-    def build(cls, table: dict):
+    def build(cls, table: dict, name: str):
         names = {f.name for f in fields(cls)}
         bad = set(table) - names
         if bad:
-            raise ParameterError(f"{path}: unknown key(s) {sorted(bad)} in [{cls.__name__}]; allowed: {sorted(names)}")
+            raise ParameterError(f"{path}: unknown key(s) {sorted(bad)} in [{name}]; allowed: {sorted(names)}")
         return cls(**table)
 
-    gripper = build(GripperParams, data.get("gripper", {}))
-    tissue = build(Tissue, data["tissue"]) if "tissue" in data else None
+    gripper = build(GripperParams, data.get("gripper", {}), "gripper")
+    tissue = build(Tissue, data["tissue"], "tissue") if "tissue" in data else None
     return gripper, tissue
