@@ -4,11 +4,20 @@ import pytest
 import scipy.optimize
 
 from microgrip.controller import OpenLoop
-from microgrip.dynamics import accelerations, gripper_system, stored_energy
+from microgrip.dynamics import (
+    accelerations,
+    accelerations_core,
+    gripper_system,
+    jacobian_core,
+    stored_energy,
+    tissue_accelerations_core,
+)
+from microgrip.errors import SettingError
 from microgrip.kinematics import chain
 from microgrip.params import GripperParams, Tissue, paper_case
 from microgrip.signals import Constant, Zero
 from microgrip.simulate import simulate
+from microgrip.tissue import HuntCrossley, Zener
 
 
 @pytest.mark.parametrize("case", [1, 2, 3])
@@ -64,3 +73,72 @@ def test_accelerations_sign_conventions():
     assert u < 0 and f < 0  # squeezed: compression, force negative
     assert a2 > 0  # jaw 2 pushed back open
     assert a4 < 0  # passive jaw 4 pushed open (th4 < 0)
+
+
+# --- tissue models ---------------------------------------------------------------------------
+HC = HuntCrossley(k=8.0, b=3e5, n=1.5)
+ZE = Zener(k_e=2.5e-3, k_m=5e-3, c_m=1.7e-5)
+MODELS_UNDER_TEST = (paper_case(1), paper_case(2), HC, ZE)
+
+
+def test_generic_core_is_the_kelvin_voigt_core_for_kelvin_voigt():
+    gp = GripperParams().as_array()
+    rng = np.random.default_rng(5)
+    for tis in (paper_case(1), paper_case(2), paper_case(3)):
+        for _ in range(20):
+            th = rng.normal(0, 1e-3, 2)
+            w = rng.normal(0, 0.3, 2)
+            tau = rng.normal(0, 1e-10, 2)
+            old = accelerations_core(th[0], th[1], w[0], w[1], tau[0], tau[1], tis.c, tis.k, gp)
+            new = tissue_accelerations_core(th[0], th[1], w[0], w[1], 0.0, tau[0], tau[1], tis.model_id,
+                                            tis.as_array(), gp)
+            assert new[2] == 0.0
+            np.testing.assert_array_equal(np.array(old), np.array(new[:2] + new[3:]))
+
+
+@pytest.mark.parametrize("tis", MODELS_UNDER_TEST, ids=lambda t: f"{t.model}")
+def test_analytic_jacobian_matches_complex_steps_of_the_model(tis):
+    gp = GripperParams().as_array()
+    p = tis.as_array()
+    nx, n_p = 4 + tis.n_extra, len(p)
+    x = np.array([-3e-4, -1e-4, 0.3, -0.2, 2e-8][:nx])  # squeezed (u < 0), moving
+    tau = (-1e-10, 2e-11)
+    jac = np.zeros((nx, nx + n_p))
+    out = jacobian_core(tis.model_id, p, np.zeros(n_p, complex), gp, *x[:4], x[4] if nx > 4 else 0.0, *tau,
+                        tis.n_extra, n_p, np.zeros(n_p), np.zeros(n_p), jac)
+
+    def f(xc, pc):
+        a2, a4, dxm, *_ = tissue_accelerations_core(*xc[:4], xc[4] if nx > 4 else 0j, *tau, tis.model_id, pc, gp)
+        return np.array([xc[2], xc[3], a2, a4, dxm][:nx])
+
+    h = 1e-30
+    base = f(x.astype(complex), p.astype(complex)).real
+    np.testing.assert_allclose(np.array(out)[:nx - 2], base[2:], rtol=1e-14)
+    ref = np.empty((nx, nx + n_p))
+    for j in range(nx):
+        xc = x.astype(complex)
+        xc[j] += 1j * h * max(abs(x[j]), 1e-12)
+        ref[:, j] = f(xc, p.astype(complex)).imag / (h * max(abs(x[j]), 1e-12))
+    for j in range(n_p):
+        pc = p.astype(complex)
+        pc[j] = p[j] * (1 + 1j * h)
+        ref[:, nx + j] = f(x.astype(complex), pc).imag / h
+    colmax = np.abs(ref).max(axis=0)
+    assert np.all(np.abs(jac - ref) <= 1e-10 * np.abs(ref) + 1e-12 * colmax), (jac - ref) / colmax
+
+
+def test_gripper_system_with_a_zener_sample_adds_its_state():
+    g = GripperParams()
+    sys = gripper_system(g, ZE)
+    assert sys.nstates == 5 and sys.state_labels[-1] == "F_m"
+    lin = ct.linearize(sys, np.zeros(5), np.zeros(2), params=ZE.as_params())
+    jac = np.zeros((5, 8))
+    jacobian_core(ZE.model_id, ZE.as_array(), np.zeros(3, complex), g.as_array(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                  0.0, 1, 0, np.zeros(3), np.zeros(3), jac)
+    np.testing.assert_allclose(lin.A, jac[:, :5], rtol=1e-4, atol=1e-6 * np.abs(jac).max())
+    with pytest.raises(SettingError, match="tissue="):
+        gripper_system(g, tissue_model="hunt-crossley")
+    with pytest.raises(SettingError, match="one model"):
+        gripper_system(g, HC, tissue_model="zener")
+    hc = gripper_system(g, HC)
+    assert hc.nstates == 4 and set(hc.params) == {"k", "b", "n"}
