@@ -62,3 +62,34 @@ def test_bad_arguments_get_clear_errors(kwargs, match):
     kwargs = {"duration": 0.01, **kwargs}
     with pytest.raises(ParameterError, match=match):
         simulate(paper_case(1), **kwargs)
+
+
+@pytest.mark.parametrize("mode", ["safe-grip", "open-loop"])
+@pytest.mark.parametrize("case", [1, 2])
+def test_fast_engine_jacobian_matches_central_differences(mode, case):
+    from microgrip import _compiled
+    from microgrip.params import GripperParams
+
+    tis, g = paper_case(case), GripperParams()
+    if mode == "safe-grip":
+        ctrl = SafeGrip(excitation=Sine(1e-11, 20.0))
+        specs, m, cp = (ctrl.reference.spec(), ctrl.excitation.spec()), 1, ctrl.as_array()
+    else:
+        ctrl = OpenLoop(tau2=Multisine(5e-11, 20.0, 400.0, 4, offset=-1e-10))
+        specs, m, cp = (ctrl.tau2.spec(), ctrl.tau4.spec()), 0, SafeGrip().as_array()
+    q = _compiled.pack(g.as_array(), tis.c, tis.k, m, cp, *specs)
+    scale = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x = rng.normal(0.0, 30.0, 7) * scale  # includes squeezed states where the guard is active
+        jac = _compiled.packed_jac(0.013, x, q)
+        fd = np.empty((7, 7))
+        for j in range(7):
+            d = 1e-4 * scale[j]  # the dynamics are nearly linear at this scale: round-off dominates below
+            xp, xm = x.copy(), x.copy()
+            xp[j] += d
+            xm[j] -= d
+            fd[:, j] = (_compiled.packed_rhs(0.013, xp, q) - _compiled.packed_rhs(0.013, xm, q)) / (2 * d)
+        # central differences are good to ~1e-9 of each row's largest term here
+        tol = 1e-7 * np.abs(fd).max(axis=1, keepdims=True) * np.ones((1, 7))
+        assert np.all(np.abs(jac - fd) <= tol), (jac - fd) / np.maximum(tol, 1e-300)
