@@ -22,7 +22,7 @@ import numpy as np
 from numba.extending import register_jitable
 
 from .errors import SettingError
-from .kinematics import deformation_core, deformation_grad_core, u_dot_core
+from .kinematics import deformation_core, deformation_gp_core, deformation_grad_core, u_dot_core
 from .layout import (  # noqa: F401  (GP_* re-exported: their historical home)
     GP_C2,
     GP_C4,
@@ -76,7 +76,7 @@ def accelerations_core(th2, th4, w2, w4, tau2, tau4, c, k, gp):
 @register_jitable(inline="always")
 def accelerations_kin_core(th2, th4, w2, w4, xm, tau2, tau4, model_id, p, gp):
     """:func:`tissue_accelerations_core` plus the lever arms: (a2, a4, dxm, u, u_dot, F, s2, s4)."""
-    u, s2, s4 = deformation_core(th2, th4, gp[GP_D], gp[GP_L], gp[GP_TH2H], gp[GP_TH4H], gp[GP_UHAT])
+    u, s2, s4 = deformation_gp_core(th2, th4, gp)
     ud = u_dot_core(s2, s4, w2, w4)
     f, dxm = force_core(model_id, p, u, ud, xm)
     a2 = (-gp[GP_C2] * w2 - gp[GP_K2] * th2 - s2 * f + tau2) / gp[GP_I2]
@@ -127,8 +127,7 @@ def jacobian_core(model_id, p, pcx, gp, th2, th4, w2, w4, xm, tau2, tau4, n_extr
     (:func:`~microgrip.tissue.force_partials_core`; ``pcx``, ``dfp``, ``dgp`` are work arrays of
     len(p)). Returns (th2_ddot, th4_ddot, d(xm)/dt).
     """
-    u, s2, s4, s2_2, s2_4, s4_2, s4_4 = deformation_grad_core(th2, th4, gp[GP_D], gp[GP_L], gp[GP_TH2H],
-                                                              gp[GP_TH4H], gp[GP_UHAT])
+    u, s2, s4, s2_2, s2_4, s4_2, s4_4 = deformation_grad_core(th2, th4, gp)
     ud = s2 * w2 - s4 * w4
     f, g, f_u, f_v, f_x, g_u, g_v, g_x = force_partials_core(model_id, p, pcx, u, ud, xm, n_extra, n_logp,
                                                              dfp, dgp)

@@ -12,10 +12,11 @@ from typing import NamedTuple
 import numpy as np
 from numba.extending import register_jitable
 
+from .layout import GP_CTH2, GP_CTH4, GP_L, GP_STH2, GP_STH4, GP_UHAT
 from .params import GripperParams
 
 __all__ = ["Chain", "chain", "deformation_rate", "contact_points", "chain_core", "u_dot_core",
-           "deformation_core", "deformation_grad_core"]
+           "deformation_core", "deformation_gp_core", "deformation_grad_core", "SMALL_ANGLE"]
 
 
 class Chain(NamedTuple):
@@ -43,28 +44,92 @@ def chain_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
 
 
 @register_jitable(inline="always")
-def deformation_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
-    """(u, s2, s4) without th3: what the dynamics need, eqs (3)-(5) with no atan2.
+def _chain_from(st2, vt2, st4, vt4, l, u_hat, ch2, sh2, ch4, sh4):
+    """cos/sin of th2~, th4~, X, Y, u~ and u from sin th and 1 - cos th of the displacements.
 
-    s2 = l sin(th2~ - th3) = l (sin th2~ X - cos th2~ Y) / u~ (and s4 likewise), the same
-    numbers as :func:`chain_core` to round-off. No atan2 makes it cheaper and analytic for
-    complex arguments (complex-step derivatives pass straight through).
+    th~ = th_hat + th is expanded around the neutral angles, so no cos/sin of ~1.4 rad appears
+    and u = u~ - u_hat carries no cancellation. The neutral configuration is the symmetric one of
+    :class:`GripperParams` (th4_hat = pi - th2_hat, d - 2 l cos th2_hat = u_hat: X = u_hat and
+    Y = 0 there, exactly), so with X = u_hat + dX::
+
+        u = (2 u_hat dX + dX^2 + Y^2) / (u~ + u_hat)        (u = 0 exactly at th2 = th4 = 0)
+
+    Vectorised and complex-safe (no branches).
     """
-    a2 = th2_hat + th2
-    a4 = th4_hat + th4
-    ca2, sa2 = np.cos(a2), np.sin(a2)
-    ca4, sa4 = np.cos(a4), np.sin(a4)
-    x = d - l * ca2 + l * ca4
-    y = l * sa4 - l * sa2
+    ca2 = ch2 - (ch2 * vt2 + sh2 * st2)
+    sa2 = sh2 - (sh2 * vt2 - ch2 * st2)
+    ca4 = ch4 - (ch4 * vt4 + sh4 * st4)
+    sa4 = sh4 - (sh4 * vt4 - ch4 * st4)
+    dx = l * ((ch2 * vt2 + sh2 * st2) - (ch4 * vt4 + sh4 * st4))
+    y = l * ((sh2 * vt2 - ch2 * st2) - (sh4 * vt4 - ch4 * st4))
+    x = u_hat + dx
     u_tilde = np.sqrt(x * x + y * y)
-    s2 = l * (sa2 * x - ca2 * y) / u_tilde
-    s4 = l * (sa4 * x - ca4 * y) / u_tilde
-    return u_tilde - u_hat, s2, s4
+    u = (2.0 * u_hat * dx + dx * dx + y * y) / (u_tilde + u_hat)
+    return ca2, sa2, ca4, sa4, x, y, u_tilde, u
 
 
 @register_jitable(inline="always")
-def deformation_grad_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
-    """(u, s2, s4, ds2/dth2, ds2/dth4, ds4/dth2, ds4/dth4), analytic (m, m/rad, m/rad^2).
+def deformation_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
+    """(u, s2, s4) without th3: what the dynamics need, eqs (3)-(5) with no atan2 (vectorised).
+
+    s2 = l sin(th2~ - th3) = l (sin th2~ X - cos th2~ Y) / u~ (and s4 likewise), the same
+    numbers as :func:`chain_core` to its round-off, u without its cancellation
+    (:func:`_chain_from`). No atan2 makes it cheaper and analytic for complex arguments
+    (complex-step derivatives pass straight through). ``d`` is implied by the symmetric neutral
+    configuration (u_hat = d - 2 l cos th2_hat) and kept in the signature for chain_core's.
+    """
+    h2 = np.sin(0.5 * th2)
+    h4 = np.sin(0.5 * th4)
+    ca2, sa2, ca4, sa4, x, y, u_tilde, u = _chain_from(np.sin(th2), 2.0 * h2 * h2, np.sin(th4), 2.0 * h4 * h4, l,
+                                                        u_hat, np.cos(th2_hat), np.sin(th2_hat), np.cos(th4_hat),
+                                                        np.sin(th4_hat))
+    inv = 1.0 / u_tilde
+    return u, l * (sa2 * x - ca2 * y) * inv, l * (sa4 * x - ca4 * y) * inv
+
+
+#: Below this |angle| (rad) the compiled kinematics use their short series for sin and 1 - cos
+#: (exact to round-off there: the first omitted terms are < 1e-21 relative); above, libm's.
+SMALL_ANGLE = 0.05
+
+
+@register_jitable(inline="always")
+def _sin_vers(x):
+    """(sin x, 1 - cos x) without cancellation; series for |x| <= SMALL_ANGLE. Scalars, complex-safe."""
+    if abs(x.real) <= SMALL_ANGLE:
+        x2 = x * x
+        s = x * (1.0 - x2 / 6.0 * (1.0 - x2 / 20.0 * (1.0 - x2 / 42.0 * (1.0 - x2 / 72.0))))
+        v = 0.5 * x2 * (1.0 - x2 / 12.0 * (1.0 - x2 / 30.0 * (1.0 - x2 / 56.0 * (1.0 - x2 / 90.0))))
+        return s, v
+    h = np.sin(0.5 * x)
+    return np.sin(x), 2.0 * h * h
+
+
+@register_jitable(inline="always")
+def _chain_gp(th2, th4, gp):
+    """:func:`_chain_from` for scalars, with packed constants: cos/sin of the neutral angles
+    from ``gp[GP_CTH2..GP_STH4]``, sin th and 1 - cos th by their series below SMALL_ANGLE."""
+    st2, vt2 = _sin_vers(th2)
+    st4, vt4 = _sin_vers(th4)
+    return _chain_from(st2, vt2, st4, vt4, gp[GP_L], gp[GP_UHAT], gp[GP_CTH2], gp[GP_STH2], gp[GP_CTH4],
+                       gp[GP_STH4])
+
+
+@register_jitable(inline="always")
+def deformation_gp_core(th2, th4, gp):
+    """(u, s2, s4) from packed gripper constants ``gp``: :func:`deformation_core` for scalars.
+
+    The compiled kernels' kinematics (see :func:`_chain_gp`): the same numbers as
+    :func:`chain` to its round-off, u without its cancellation. Complex-step safe.
+    """
+    ca2, sa2, ca4, sa4, x, y, u_tilde, u = _chain_gp(th2, th4, gp)
+    l = gp[GP_L]
+    inv = 1.0 / u_tilde
+    return u, l * (sa2 * x - ca2 * y) * inv, l * (sa4 * x - ca4 * y) * inv
+
+
+@register_jitable(inline="always")
+def deformation_grad_core(th2, th4, gp):
+    """(u, s2, s4, ds2/dth2, ds2/dth4, ds4/dth2, ds4/dth4), analytic (m, m/rad, m/rad^2); scalars.
 
     With N2 = l (sin a2 X - cos a2 Y), s2 = N2 / u~, du~/da2 = s2, du~/da4 = -s4::
 
@@ -73,13 +138,8 @@ def deformation_grad_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
         ds2/da2 = (dN2/da2 - s2^2) / u~              ds2/da4 = (dN2/da4 + s2 s4) / u~
         ds4/da2 = (dN4/da2 - s2 s4) / u~             ds4/da4 = (dN4/da4 + s4^2) / u~
     """
-    a2 = th2_hat + th2
-    a4 = th4_hat + th4
-    ca2, sa2 = np.cos(a2), np.sin(a2)
-    ca4, sa4 = np.cos(a4), np.sin(a4)
-    x = d - l * ca2 + l * ca4
-    y = l * sa4 - l * sa2
-    u_tilde = np.sqrt(x * x + y * y)
+    ca2, sa2, ca4, sa4, x, y, u_tilde, u = _chain_gp(th2, th4, gp)
+    l = gp[GP_L]
     inv = 1.0 / u_tilde
     s2 = l * (sa2 * x - ca2 * y) * inv
     s4 = l * (sa4 * x - ca4 * y) * inv
@@ -88,7 +148,7 @@ def deformation_grad_core(th2, th4, d, l, th2_hat, th4_hat, u_hat):
     s2_4 = (s2 * s4 - l2c) * inv
     s4_2 = (l2c - s2 * s4) * inv
     s4_4 = (l * (ca4 * x + sa4 * y) - l * l + s4 * s4) * inv
-    return u_tilde - u_hat, s2, s4, s2_2, s2_4, s4_2, s4_4
+    return u, s2, s4, s2_2, s2_4, s4_2, s4_4
 
 
 @register_jitable(inline="always")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 __all__ = [
     "GP_D", "GP_L", "GP_TH2H", "GP_TH4H", "GP_UHAT", "GP_I2", "GP_I4", "GP_K2", "GP_K4", "GP_C2", "GP_C4",
-    "N_GP", "GP_NAMES",
+    "GP_CTH2", "GP_STH2", "GP_CTH4", "GP_STH4", "N_GP", "GP_NAMES",
     "CP_KP", "CP_KI", "CP_TT", "CP_TAUMAX", "CP_UMIN", "CP_KG", "CP_WF", "N_CP",
     "MODEL_KV", "MODEL_HC", "MODEL_ZENER", "MODEL_NAMES", "MODEL_N_PARAMS", "MODEL_N_EXTRA",
     "KV_C", "KV_K", "HC_K", "HC_B", "HC_N", "ZE_KE", "ZE_KM", "ZE_CM", "MAX_PARAMS", "MAX_EXTRA",
@@ -19,10 +19,14 @@ __all__ = [
 ]
 
 # --- GripperParams.as_array() ------------------------------------------------------------------
-#: d (m), l (m), th2_hat, th4_hat (rad), u_hat (m), I2, I4 (kg m^2), k2, k4 (N m/rad), c2, c4 (N m s/rad)
+#: d (m), l (m), th2_hat, th4_hat (rad), u_hat (m), I2, I4 (kg m^2), k2, k4 (N m/rad), c2, c4 (N m s/rad),
+#: then derived: cos th2_hat, sin th2_hat, cos th4_hat, sin th4_hat (the compiled kinematics read them
+#: instead of calling cos/sin of the neutral angles at every evaluation).
 GP_D, GP_L, GP_TH2H, GP_TH4H, GP_UHAT, GP_I2, GP_I4, GP_K2, GP_K4, GP_C2, GP_C4 = range(11)
-N_GP = 11
-GP_NAMES = ("d", "l", "th2_hat", "th4_hat", "u_hat", "I2", "I4", "k2", "k4", "c2", "c4")
+GP_CTH2, GP_STH2, GP_CTH4, GP_STH4 = range(11, 15)
+N_GP = 15
+GP_NAMES = ("d", "l", "th2_hat", "th4_hat", "u_hat", "I2", "I4", "k2", "k4", "c2", "c4",
+            "cos_th2_hat", "sin_th2_hat", "cos_th4_hat", "sin_th4_hat")
 
 # --- SafeGrip.as_array() -----------------------------------------------------------------------
 #: kp (N m/rad), ki (N m/(rad s)), tracking time (s), tau_max (N m), u_min (m), guard gain (N m/m),

@@ -112,9 +112,11 @@ class GripperParams:
 
     def as_array(self) -> np.ndarray:
         """Packed constants for the compiled kernels (order fixed by ``layout.GP_*``)."""
+        a2, a4 = self.th2_hat, self.th4_hat
         return np.array(
-            [self.d, self.l, self.th2_hat, self.th4_hat, self.u_hat,
-             self.I2, self.I4, self.k2, self.k4, self.c2, self.c4],
+            [self.d, self.l, a2, a4, self.u_hat,
+             self.I2, self.I4, self.k2, self.k4, self.c2, self.c4,
+             math.cos(a2), math.sin(a2), math.cos(a4), math.sin(a4)],
             dtype=float,
         )
 

@@ -93,7 +93,9 @@ def test_generic_core_is_the_kelvin_voigt_core_for_kelvin_voigt():
             new = tissue_accelerations_core(th[0], th[1], w[0], w[1], 0.0, tau[0], tau[1], tis.model_id,
                                             tis.as_array(), gp)
             assert new[2] == 0.0
-            np.testing.assert_array_equal(np.array(old), np.array(new[:2] + new[3:]))
+            # the same model; the compiled kinematics differ from chain()'s by round-off
+            np.testing.assert_allclose(np.array(new[:2] + new[3:]), np.array(old), rtol=1e-9,
+                                       atol=1e-12 * np.abs(old).max())
 
 
 @pytest.mark.parametrize("tis", MODELS_UNDER_TEST, ids=lambda t: f"{t.model}")

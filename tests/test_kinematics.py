@@ -1,7 +1,14 @@
 import numpy as np
 import pytest
 
-from microgrip.kinematics import chain, contact_points, deformation_core, deformation_grad_core, deformation_rate
+from microgrip.kinematics import (
+    chain,
+    contact_points,
+    deformation_core,
+    deformation_gp_core,
+    deformation_grad_core,
+    deformation_rate,
+)
 from microgrip.params import GripperParams
 
 rng = np.random.default_rng(7)
@@ -58,17 +65,35 @@ def test_atan2_free_core_agrees_with_chain_to_round_off():
     np.testing.assert_allclose(u, ch.u, rtol=0, atol=1e-12 * g.u_hat)
 
 
+def test_compiled_kinematics_agree_with_chain_and_carry_no_cancellation():
+    g = GripperParams()
+    gp = g.as_array()
+    ch = chain(TH2, TH4, g)
+    big = np.array([0.04, 0.07, -0.2])  # the series (|th| <= SMALL_ANGLE) and libm branches
+    for k, (th2, th4) in enumerate(zip(np.concatenate([TH2, big]), np.concatenate([TH4, -big]), strict=True)):
+        u, s2, s4 = deformation_gp_core(th2, th4, gp)
+        ref = chain(th2, th4, g)
+        assert s2 == pytest.approx(ref.s2, rel=1e-13) and s4 == pytest.approx(ref.s4, rel=1e-13)
+        assert u == pytest.approx(ref.u, rel=0, abs=1e-12 * g.u_hat)
+        if k < len(TH2):
+            assert u == pytest.approx(ch.u[k], rel=0, abs=1e-12 * g.u_hat)
+    # tiny displacements: u ~ 1e-16 m, relative precision kept (u~ - u_hat would lose 12 digits)
+    u, _, _ = deformation_gp_core(-1e-13, 0.0, gp)
+    assert u == pytest.approx(-1e-13 * g.l * np.sin(g.th2_hat), rel=1e-9)
+    assert deformation_gp_core(0.0, 0.0, gp)[0] == 0.0  # the neutral configuration, exactly
+
+
 def test_analytic_lever_arm_derivatives_match_complex_steps():
     g = GripperParams()
-    geo = (g.d, g.l, g.th2_hat, g.th4_hat, g.u_hat)
-    out = deformation_grad_core(TH2, TH4, *geo)
-    u, s2, s4 = deformation_core(TH2, TH4, *geo)
-    np.testing.assert_array_equal(out[0], u)
-    np.testing.assert_allclose(out[1], s2, rtol=1e-15)
+    gp = g.as_array()
     h = 1e-30
-    d2 = deformation_core(TH2 + 1j * h, TH4 + 0j, *geo)
-    d4 = deformation_core(TH2 + 0j, TH4 + 1j * h, *geo)
-    np.testing.assert_allclose(d2[0].imag / h, s2, rtol=1e-12)  # du/dth2 = s2
-    np.testing.assert_allclose(d4[0].imag / h, -s4, rtol=1e-12)  # du/dth4 = -s4
-    for got, want in ((out[3], d2[1]), (out[4], d4[1]), (out[5], d2[2]), (out[6], d4[2])):
-        np.testing.assert_allclose(got, want.imag / h, rtol=1e-10, atol=1e-12 * g.l)
+    for th2, th4 in zip(np.concatenate([TH2, [0.07]]), np.concatenate([TH4, [-0.1]]), strict=True):
+        out = deformation_grad_core(th2, th4, gp)
+        u, s2, s4 = deformation_gp_core(th2, th4, gp)
+        assert out[:3] == (u, s2, s4)
+        d2 = deformation_gp_core(complex(th2, h), complex(th4, 0.0), gp)
+        d4 = deformation_gp_core(complex(th2, 0.0), complex(th4, h), gp)
+        assert d2[0].imag / h == pytest.approx(s2, rel=1e-12)  # du/dth2 = s2
+        assert d4[0].imag / h == pytest.approx(-s4, rel=1e-12)  # du/dth4 = -s4
+        for got, want in ((out[3], d2[1]), (out[4], d4[1]), (out[5], d2[2]), (out[6], d4[2])):
+            assert got == pytest.approx(want.imag / h, rel=1e-10, abs=1e-12 * g.l)
