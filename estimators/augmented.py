@@ -14,15 +14,12 @@ The filters therefore work on
   frequency: the measurement noise is then the identity and the jaw covariances are O(1);
 * ``log c`` and ``log k``: positive by construction, and one prior std covers decades.
 
-The prediction integrates the nonlinear dynamics from one sample to the next with the 3-stage
-Radau IIA collocation method (order 5, L-stable, stiffly accurate), with the torques interpolated
-linearly between the two samples. L-stability matters: on paper case 2 (c = 8.4e-3 N s/m) the
-sample damper gives eigenvalues down to ~ -3e6 1/s, i.e. ``h lambda ~ -300`` at 10 kHz, where any
-explicit method blows up and the A-stable trapezoid/implicit midpoint rules ring at ~ -1 per step.
-The stages are solved by simplified Newton; the EKF's transition Jacobian is the exact derivative
-of the converged discrete step (implicit function theorem on the collocation equations), with the
-continuous-time Jacobians obtained by complex-step differentiation of the model's own compiled
-kernel :func:`microgrip.dynamics.accelerations_core` (no re-derived dynamics).
+The prediction integrates the nonlinear dynamics from one sample to the next with the shared
+3-stage Radau IIA step of :mod:`microgrip.integrate` (order 5, L-stable, stiffly accurate:
+paper case 2 has ``h lambda ~ -300`` at 10 kHz). The EKF's transition Jacobian is the exact
+derivative of the converged discrete step (implicit function theorem on the collocation
+equations, ``sensitivities='exact'`` there), built from the model's own kernels (no re-derived
+dynamics).
 
 Between samples only the sampled torques are known; the step uses the cubic through the last
 four (``torque_interp``): the linear rule's error is a model error that biased k by ~1 % on a
@@ -39,14 +36,14 @@ code costs 60 us (EKF) and 350 us (UKF) a sample here, against a budget of 100 u
 from __future__ import annotations
 
 import math
-import types
 
 import numba
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from microgrip import dynamics as _dynamics
-from microgrip import kinematics as _kinematics
+from microgrip import integrate as _integrate
+from microgrip.integrate import HOLD_IDS, torque_poly
+from microgrip.layout import MODEL_KV, N_JAW
 from microgrip.params import GripperParams
 
 from .base import Context, Estimator, EstimatorError, Sample, register
@@ -56,378 +53,79 @@ __all__ = ["AugmentedEKF", "AugmentedUKF", "radau_step", "STATE_NAMES"]
 
 #: The filters' state, in this order (jaw states scaled internally, see the module docstring).
 STATE_NAMES = ("theta2", "theta4", "theta2_dot", "theta4_dot", "log_c", "log_k")
-N_X, N_JAW = 6, 4
+N_X = 6
 
 _jit = numba.njit(cache=True, fastmath=False)
 
 
 # ---------------------------------------------------------------------------------------------
-# Complex-step version of the model kernel.
-#
-# np.arctan2 does not accept complex numbers, so the kinematics kernel is re-bound (same code
-# object, i.e. the same source) to a namespace whose ``arctan2`` propagates a complex step. All
-# the other ufuncs it uses (sin, cos, sqrt) are analytic and accept complex as they are.
+# The prediction step: microgrip.integrate's Radau IIA on the Kelvin-Voigt model, on the scaled
+# augmented state x = (jaw state / sc, log c, log k). These kernels call microgrip.integrate, so
+# they are not cached (numba keys its cache on the caller's file only).
 # ---------------------------------------------------------------------------------------------
-@numba.njit(fastmath=False)
-def _arctan2_cs(y, x):
-    """arctan2 extended to complex steps: exact value of the real parts, exact first derivative."""
-    xr, xi, yr, yi = x.real, x.imag, y.real, y.imag
-    return complex(math.atan2(yr, xr), (xr * yi - yr * xi) / (xr * xr + yr * yr))
+_jit_shared = numba.njit(cache=False, fastmath=False)
 
 
-_np_cs = types.ModuleType("numpy_complex_step")
-for _name in ("sin", "cos", "sqrt"):
-    setattr(_np_cs, _name, getattr(np, _name))
-_np_cs.arctan2 = _arctan2_cs
-
-
-def _rebind(fn, **replace):
-    g = dict(fn.__globals__)
-    g.update(replace)
-    out = types.FunctionType(fn.__code__, g, fn.__name__ + "_complex_step", fn.__defaults__, fn.__closure__)
-    out.__qualname__ = out.__name__
-    return out
-
-
-# Not cached: the re-bound functions share their code object (file, line) with the originals, and
-# numba's cache index is keyed on those.
-_chain_cs = numba.njit(fastmath=False)(_rebind(_kinematics.chain_core, np=_np_cs))
-_accelerations_cs = numba.njit(fastmath=False)(_rebind(_dynamics.accelerations_core, chain_core=_chain_cs))
-_accelerations = numba.njit(fastmath=False)(_dynamics.accelerations_core)
-
-_CS_H = 1e-30  # complex-step size: no subtraction, so no cancellation; any tiny value works
-
-# Radau IIA, 3 stages (Hairer & Wanner, Solving ODEs II, IV.5).
-_S6 = math.sqrt(6.0)
-_RC = np.array([(4.0 - _S6) / 10.0, (4.0 + _S6) / 10.0, 1.0])
-_RA = np.array([
-    [(88.0 - 7.0 * _S6) / 360.0, (296.0 - 169.0 * _S6) / 1800.0, (-2.0 + 3.0 * _S6) / 225.0],
-    [(296.0 + 169.0 * _S6) / 1800.0, (88.0 + 7.0 * _S6) / 360.0, (-2.0 - 3.0 * _S6) / 225.0],
-    [(16.0 - _S6) / 36.0, (16.0 + _S6) / 36.0, 1.0 / 9.0],
-])
-
-def _radau_transform():
-    """Real T with T^-1 A^-1 T = [[gamma, 0, 0], [0, alpha, -beta], [0, beta, alpha]]."""
-    ai = np.linalg.inv(_RA)
-    lam, vec = np.linalg.eig(ai)
-    ir = int(np.argmin(np.abs(lam.imag)))
-    ic = int(np.argmax(lam.imag))
-    t = np.column_stack([vec[:, ir].real, vec[:, ic].real, -vec[:, ic].imag])
-    return t, np.linalg.inv(t), float(lam[ir].real), float(lam[ic].real), float(lam[ic].imag)
-
-
-_RT, _RTI, _RGAMMA, _RALPHA, _RBETA = _radau_transform()
-_NEWTON_MAX = 12
-_NEWTON_ATOL = 1e-9  # scaled units: 1e-9 of the angle noise std
-_NEWTON_RTOL = 1e-13
-
-
-# ---------------------------------------------------------------------------------------------
-# Compiled kernels. ``ys`` is the scaled jaw state (4,), ``sc`` its scales (rad, rad, rad/s,
-# rad/s), ``gp`` = GripperParams.as_array().
-# ---------------------------------------------------------------------------------------------
-@_jit
-def _rhs(ys, tau2, tau4, c, k, gp, sc, out):
-    """Scaled time derivative of the jaw state, written into ``out`` (4,)."""
-    a2, a4, _, _, _ = _accelerations(ys[0] * sc[0], ys[1] * sc[1], ys[2] * sc[2], ys[3] * sc[3],
-                                     tau2, tau4, c, k, gp)
-    out[0] = ys[2] * sc[2] / sc[0]
-    out[1] = ys[3] * sc[3] / sc[1]
-    out[2] = a2 / sc[2]
-    out[3] = a4 / sc[3]
-
-
-@_jit
-def _jacobian(ys, tau2, tau4, c, k, gp, sc, ncol, out):
-    """Complex-step Jacobian of :func:`_rhs` w.r.t. (ys, log c, log k): first ``ncol`` columns."""
-    for j in range(ncol):
-        y = np.empty(4, dtype=np.complex128)
-        for i in range(4):
-            y[i] = ys[i] * sc[i]
-        cc = complex(c, 0.0)
-        kk = complex(k, 0.0)
-        if j < 4:
-            y[j] += complex(0.0, _CS_H * sc[j])
-        elif j == 4:
-            cc = complex(c, _CS_H * c)  # d/d(log c) = c d/dc
-        else:
-            kk = complex(k, _CS_H * k)
-        a2, a4, _, _, _ = _accelerations_cs(y[0], y[1], y[2], y[3], tau2, tau4, cc, kk, gp)
-        out[0, j] = y[2].imag / _CS_H / sc[0]
-        out[1, j] = y[3].imag / _CS_H / sc[1]
-        out[2, j] = a2.imag / _CS_H / sc[2]
-        out[3, j] = a4.imag / _CS_H / sc[3]
-
-
-@_jit
-def _lu_factor(a, piv):
-    """In-place LU with partial pivoting of the square matrix ``a``; False if singular."""
-    n = a.shape[0]
-    for col in range(n):
-        p = col
-        big = abs(a[col, col])
-        for r in range(col + 1, n):
-            if abs(a[r, col]) > big:
-                big = abs(a[r, col])
-                p = r
-        piv[col] = p
-        if big == 0.0:
-            return False
-        if p != col:
-            for j in range(n):
-                tmp = a[col, j]
-                a[col, j] = a[p, j]
-                a[p, j] = tmp
-        inv = 1.0 / a[col, col]
-        for r in range(col + 1, n):
-            a[r, col] *= inv
-            f = a[r, col]
-            if f != 0.0:
-                for j in range(col + 1, n):
-                    a[r, j] -= f * a[col, j]
-    return True
-
-
-@_jit
-def _lu_solve(lu, piv, b):
-    """Solve in place ``lu x = b`` for b of shape (n,) or (n, m)."""
-    n = lu.shape[0]
-    b2 = b.reshape((n, -1))
-    m = b2.shape[1]
-    for i in range(n):
-        p = piv[i]
-        if p != i:
-            for j in range(m):
-                tmp = b2[i, j]
-                b2[i, j] = b2[p, j]
-                b2[p, j] = tmp
-    for i in range(n):
-        for r in range(i):
-            f = lu[i, r]
-            if f != 0.0:
-                for j in range(m):
-                    b2[i, j] -= f * b2[r, j]
-    for i in range(n - 1, -1, -1):
-        for r in range(i + 1, n):
-            f = lu[i, r]
-            if f != 0.0:
-                for j in range(m):
-                    b2[i, j] -= f * b2[r, j]
-        inv = 1.0 / lu[i, i]
-        for j in range(m):
-            b2[i, j] *= inv
-
-
-@_jit
-def _torque(tp, s, j):
-    """Torque of channel ``j`` at fraction ``s`` of the sample interval, sum_i tp[i, j] s^i."""
-    return tp[0, j] + s * (tp[1, j] + s * (tp[2, j] + s * tp[3, j]))
-
-
-@_jit
-def _newton_matrices(ys, tp, s0, h, c, k, gp, sc, mr, pr, mc, pc):
-    """LU factors of RADAU5's decoupled simplified-Newton matrices, J0 at the step's start.
-
-    With Z = (T (x) I) W the 12x12 iteration matrix I - h A (x) J0 splits into (gamma/h - J0),
-    real 4x4, and ((alpha + i beta)/h - J0), complex 4x4 (Hairer & Wanner IV.8).
-    """
-    j0 = np.empty((4, 6))
-    _jacobian(ys, _torque(tp, s0, 0), _torque(tp, s0, 1), c, k, gp, sc, 4, j0)
-    sr = _RGAMMA / h
-    scx = complex(_RALPHA / h, _RBETA / h)
-    for r in range(4):
-        for q in range(4):
-            mr[r, q] = -j0[r, q]
-            mc[r, q] = -j0[r, q]
-        mr[r, r] += sr
-        mc[r, r] += scx
-    return _lu_factor(mr, pr) and _lu_factor(mc, pc)
-
-
-@_jit
-def _radau(ys, tp, s0, ds, h, c, k, gp, sc, want_jac, ys_out, jac_out, mr, pr, mc, pc):
-    """One Radau IIA step of length ``h`` s from ``ys``, over the interval fractions s0..s0 + ds.
-
-    ``tp`` (4, 2) holds the torque polynomial in the interval fraction (see :func:`_torque`);
-    (mr, pr, mc, pc) are the Newton matrices of :func:`_newton_matrices` (for this or a nearby
-    state: they only set the convergence rate, not the result).
-    Writes the new scaled state into ``ys_out`` and, if ``want_jac``, the exact derivative of the
-    discrete step w.r.t. (ys, log c, log k) into ``jac_out`` (4, 6). Returns False if the Newton
-    iteration did not converge.
-    """
-    ra, rc, tm, tmi = _RA, _RC, _RT, _RTI
-    sr = _RGAMMA / h
-    tau2 = np.empty(3)
-    tau4 = np.empty(3)
-    for i in range(3):
-        tau2[i] = _torque(tp, s0 + rc[i] * ds, 0)
-        tau4[i] = _torque(tp, s0 + rc[i] * ds, 1)
-    z = np.zeros((3, 4))
-    w = np.zeros((3, 4))
-    fz = np.empty((3, 4))
-    y = np.empty(4)
-    r1 = np.empty(4)
-    r23 = np.empty(4, dtype=np.complex128)
-    converged = False
-    prev = 0.0
-    for it in range(_NEWTON_MAX):
-        for i in range(3):
-            for r in range(4):
-                y[r] = ys[r] + z[i, r]
-            _rhs(y, tau2[i], tau4[i], c, k, gp, sc, fz[i])
-        # residual in W coordinates: -(Lambda (x) I) W / h + (T^-1 (x) I) F
-        for r in range(4):
-            g0 = tmi[0, 0] * fz[0, r] + tmi[0, 1] * fz[1, r] + tmi[0, 2] * fz[2, r]
-            g1 = tmi[1, 0] * fz[0, r] + tmi[1, 1] * fz[1, r] + tmi[1, 2] * fz[2, r]
-            g2 = tmi[2, 0] * fz[0, r] + tmi[2, 1] * fz[1, r] + tmi[2, 2] * fz[2, r]
-            r1[r] = g0 - sr * w[0, r]
-            r23[r] = complex(g1 - (_RALPHA * w[1, r] - _RBETA * w[2, r]) / h,
-                             g2 - (_RBETA * w[1, r] + _RALPHA * w[2, r]) / h)
-        _lu_solve(mr, pr, r1)
-        _lu_solve(mc, pc, r23)
-        err = 0.0
-        for r in range(4):
-            d0, d1, d2 = r1[r], r23[r].real, r23[r].imag
-            w[0, r] += d0
-            w[1, r] += d1
-            w[2, r] += d2
-            tol = _NEWTON_ATOL + _NEWTON_RTOL * abs(ys[r])
-            for i in range(3):
-                dz = tm[i, 0] * d0 + tm[i, 1] * d1 + tm[i, 2] * d2
-                z[i, r] = tm[i, 0] * w[0, r] + tm[i, 1] * w[1, r] + tm[i, 2] * w[2, r]
-                e = abs(dz) / tol
-                if not (e <= err):  # also catches NaN
-                    err = e
-        if it > 0:
-            theta = err / prev if prev > 0.0 else 0.0
-            if err <= 1e-3 or (theta < 1.0 and theta / (1.0 - theta) * err <= 1.0):
-                converged = True
-                break
-            if theta >= 1.0 and it > 2:
-                break  # diverging
-        prev = err
-    if not converged:
-        return False
-    for r in range(4):
-        ys_out[r] = ys[r] + z[2, r]
-    if want_jac:
-        # Implicit function theorem on G(Z; ys, p) = Z - h (A (x) I) F(ys + Z; p) = 0, with the
-        # exact Jacobian at every converged stage: (I - h A (x) J_j) dZ = h (A (x) I) dF/d(ys, p).
-        js = np.empty((3, 4, 6))
-        for i in range(3):
-            for r in range(4):
-                y[r] = ys[r] + z[i, r]
-            _jacobian(y, tau2[i], tau4[i], c, k, gp, sc, 6, js[i])
-        m = np.empty((12, 12))
-        for i in range(3):
-            for jj in range(3):
-                for r in range(4):
-                    for q in range(4):
-                        m[4 * i + r, 4 * jj + q] = ((1.0 if (i == jj and r == q) else 0.0)
-                                                    - h * ra[i, jj] * js[jj, r, q])
-        piv = np.empty(12, dtype=np.int64)
-        if not _lu_factor(m, piv):
-            return False
-        rhs = np.zeros((12, 6))
-        for i in range(3):
-            for jj in range(3):
-                wt = h * ra[i, jj]
-                for r in range(4):
-                    for q in range(6):
-                        rhs[4 * i + r, q] += wt * js[jj, r, q]
-        _lu_solve(m, piv, rhs)
-        for r in range(4):
-            for q in range(6):
-                jac_out[r, q] = rhs[8 + r, q] + (1.0 if r == q else 0.0)
-    return True
-
-
-@_jit
-def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, mr, pr, mc, pc, shared):
+@_jit_shared
+def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, ws):
     """Propagate the scaled augmented state ``x`` (6,) over ``h`` s in ``nsub`` Radau steps.
 
-    ``tp`` (4, 2): torque polynomial over the interval (see :func:`_torque`). ``f_out`` (6, 6)
-    receives the transition Jacobian if ``want_jac``. If ``shared``, (mr, pr, mc, pc) hold Newton
-    matrices from a nearby state for the first substep (recomputed if they fail to converge).
-    Returns False on failure.
+    ``tp`` (4, 2): torque polynomial over the interval (:func:`microgrip.integrate.torque_poly`).
+    ``f_out`` (6, 6) receives the transition Jacobian (the exact derivative of the discrete
+    step) if ``want_jac``. ``ws``: an integrate workspace; Newton matrices it holds (from a
+    nearby state) are used and refreshed if they no longer converge. Returns False on failure.
     """
-    c = math.exp(x[4])
-    k = math.exp(x[5])
-    hs = h / nsub
-    ys = x[:4].copy()
-    yn = np.empty(4)
-    jac = np.empty((4, 6))
-    if want_jac:
-        for r in range(6):
-            for q in range(6):
-                f_out[r, q] = 1.0 if r == q else 0.0
-    tmp = np.empty((4, 6))
-    for s in range(nsub):
-        s0, ds = s / nsub, 1.0 / nsub
-        ok = False
-        if shared and s == 0:
-            ok = _radau(ys, tp, s0, ds, hs, c, k, gp, sc, want_jac, yn, jac, mr, pr, mc, pc)
-        if not ok:
-            if not _newton_matrices(ys, tp, s0, hs, c, k, gp, sc, mr, pr, mc, pc):
-                return False
-            if not _radau(ys, tp, s0, ds, hs, c, k, gp, sc, want_jac, yn, jac, mr, pr, mc, pc):
-                return False
-            shared = False  # the matrices are now this state's
-        if want_jac:
-            # chain rule: F_total <- F_sub F_total (the parameter rows stay the identity)
-            for r in range(4):
-                for q in range(6):
-                    acc = jac[r, q] if q >= 4 else 0.0
-                    for p in range(4):
-                        acc += jac[r, p] * f_out[p, q]
-                    tmp[r, q] = acc
-            for r in range(4):
-                for q in range(6):
-                    f_out[r, q] = tmp[r, q]
-        ys[:] = yn
-    for r in range(4):
+    p = np.empty(2)
+    p[0] = math.exp(x[4])
+    p[1] = math.exp(x[5])
+    ys = x[:N_JAW].copy()
+    S = np.zeros((N_JAW, N_X))
+    for r in range(N_JAW):
+        S[r, r] = 1.0
+    mode = _integrate.SENS_EXACT if want_jac else _integrate.SENS_NONE
+    st = _integrate.step_core(ys, tp, h, nsub, MODEL_KV, p, gp, sc, mode, S, ws)
+    if st != _integrate.STATUS_OK:
+        return False
+    for r in range(N_JAW):
         x_out[r] = ys[r]
-        if not math.isfinite(ys[r]):
-            return False
     x_out[4] = x[4]
     x_out[5] = x[5]
+    if want_jac:
+        for r in range(N_X):
+            for q in range(N_X):
+                f_out[r, q] = S[r, q] if r < N_JAW else (1.0 if r == q else 0.0)
     return True
 
 
-@_jit
-def _matrices():
-    return (np.empty((4, 4)), np.empty(4, dtype=np.int64), np.empty((4, 4), dtype=np.complex128),
-            np.empty(4, dtype=np.int64))
-
-
-@_jit
+@_jit_shared
 def _step_one(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
-    """:func:`_step` with its own Newton matrices."""
-    mr, pr, mc, pc = _matrices()
-    return _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, mr, pr, mc, pc, False)
+    """:func:`_step` with its own Newton matrices (factored at ``x``)."""
+    ws = _integrate._new_workspace(N_JAW, 2)
+    return _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, ws)
 
 
-@_jit
+@_jit_shared
 def _step_many(xs, tp, h, nsub, gp, sc, out):
     """:func:`_step` for each row of ``xs`` (the UKF's sigma points) in one compiled call.
 
     The Newton matrices of the first row (the mean) are shared by all rows: they only set the
     convergence rate, and a row for which they do not converge gets its own.
     """
-    dummy = np.empty((6, 6))
-    mr, pr, mc, pc = _matrices()
+    dummy = np.empty((N_X, N_X))
+    mean = _integrate._new_workspace(N_JAW, 2)
     x0 = xs[0]
-    if not _newton_matrices(x0[:4].copy(), tp, 0.0, h / nsub, math.exp(x0[4]), math.exp(x0[5]), gp, sc,
-                            mr, pr, mc, pc):
+    p = np.empty(2)
+    p[0] = math.exp(x0[4])
+    p[1] = math.exp(x0[5])
+    hs = h / nsub
+    if _integrate.factor_core(x0[:N_JAW].copy(), _integrate.torque_at(tp, 0.0, 0), _integrate.torque_at(tp, 0.0, 1),
+                              hs, MODEL_KV, p, gp, sc, mean) != _integrate.STATUS_OK:
         return False
     ok = True
-    m2, p2, c2, q2 = _matrices()
+    row = _integrate._new_workspace(N_JAW, 2)
     for i in range(xs.shape[0]):
-        m2[:] = mr
-        p2[:] = pr
-        c2[:] = mc
-        q2[:] = pc
-        ok = _step(xs[i], tp, h, nsub, gp, sc, False, out[i], dummy, m2, p2, c2, q2, True) and ok
+        _integrate.copy_factors(mean, row)
+        ok = _step(xs[i], tp, h, nsub, gp, sc, False, out[i], dummy, row) and ok
     return ok
 
 
@@ -518,7 +216,7 @@ def _merwe_sigmas(x, P, spread, out):
             out[n + k + 1, j] = x[j] - U[k, j]
 
 
-@_jit
+@_jit_shared
 def _ukf_predict(x, P, Q, wm, wc, spread, tp, h, nsub, gp, sc, sig_f, x_out, P_out):
     """filterpy's UKF predict in one call: sigma points of (x, P), each through the Radau step,
     unscented transform + Q into (x_out, P_out), then sigma points of the prior into ``sig_f``."""
@@ -713,42 +411,8 @@ class _Model:
         return out
 
 
-@_jit
-def _torque_poly(order, tau_mm, tau_m, tau_a, tau_b, r1, r2):
-    """Coefficients (4, 2) of the torque over one interval, tau(s) = sum_i p_i s^i, s in [0, 1].
-
-    The interpolating polynomial through tau_a (s = 0), tau_b (s = 1) and, for ``order`` 2 and
-    3, the earlier samples tau_m (s = -r1) and tau_mm (s = -r1 - r2, uniform spacing only: the
-    cubic drops to the parabola otherwise). Between samples the filters only know the torque
-    through these; at 200 Hz and 10 kHz the linear rule's error (~2e-3 of the amplitude) biases
-    k by ~1 %, the parabola's by ~2e-4, the cubic's by less.
-    """
-    out = np.zeros((4, 2))
-    if order == 3 and not (abs(r1 - 1.0) < 1e-6 and abs(r2 - 1.0) < 1e-6):
-        order = 2
-    for j in range(2):
-        f0, f1 = tau_a[j], tau_b[j]
-        out[0, j] = f0
-        if order == 1:
-            out[1, j] = f1 - f0
-        elif order == 2:
-            dp = f1 - f0
-            p2 = (tau_m[j] - f0 + r1 * dp) / (r1 * (1.0 + r1))
-            out[1, j] = dp - p2
-            out[2, j] = p2
-        else:
-            fm, fmm = tau_m[j], tau_mm[j]
-            b = 0.5 * (f1 + fm - 2.0 * f0)
-            c = (f0 - fmm + 4.0 * b - (f1 - fm)) / 6.0
-            out[1, j] = 0.5 * (f1 - fm) - c
-            out[2, j] = b
-            out[3, j] = c
-    return out
-
-
 def _linear_torque(tau_a, tau_b) -> np.ndarray:
-    ta = np.asarray(tau_a, float)
-    return _torque_poly(1, ta, ta, ta, np.asarray(tau_b, float), 1.0, 1.0)
+    return torque_poly(HOLD_IDS["linear"], np.array([tau_a, tau_b], dtype=float), 0)
 
 
 def _diverged(x, scale) -> RuntimeError:
@@ -887,7 +551,7 @@ _COMMON_DOC = """
         How the torque is taken between samples (only samples are known): the interpolating
         polynomial through the two samples around the interval and, for 'quadratic'/'cubic', the
         one/two before. Default 'cubic': the interpolation error is a model error that biases
-        the estimate (see ``_torque_poly``); use 'linear' for torques that jump (PRBS, steps).
+        the estimate (see ``microgrip.integrate.torque_poly``); use 'linear' for torques that jump (PRBS, steps).
 """
 
 
@@ -964,14 +628,13 @@ class _Augmented(Estimator):
             if not h > 0.0:
                 raise EstimatorError(f"{name}.update: sample times must increase, got t = {t!r} after "
                                      f"{self._t_prev!r} s")
-            order = min(self._order, len(self._tau_hist) + 1)
             hist = self._tau_hist
-            tau_m = hist[-1] if hist else tau
-            tau_mm = hist[0] if len(hist) == 2 else tau
             hh = self._h_hist
             r1 = hh[-1] / h if hh else 1.0
             r2 = hh[0] / h if len(hh) == 2 else 1.0
-            self._predict(_torque_poly(order, tau_mm, tau_m, self._tau_prev, tau, r1, r2), h)
+            # the interpolating polynomial of degree self._order (lower at the record's start)
+            taus = np.array([*hist, self._tau_prev, tau])
+            self._predict(torque_poly(self._order, taus, len(hist), r1, r2), h)
             self._correct(z)
             self._tau_hist = (*hist[-1:], self._tau_prev)
             self._h_hist = (*hh[-1:], h)
