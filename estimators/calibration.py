@@ -58,14 +58,22 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     candidates = (hold,) if hold else HOLDS
     fits = {}
     start = None
-    for h in candidates:
+    for h in candidates:  # each hold from the same start, no fallback: a poor fit is the answer
         try:
-            f = fit_output_error(record, g, model=model, hold=h, start=start)
+            f = fit_output_error(record, g, model=model, hold=h, start=start, fallback=len(candidates) == 1,
+                                 max_nfev=60 if len(candidates) == 1 else 20)
         except EstimationError as exc:
             how[f"fit_{h}"] = str(exc)
             continue
         fits[h] = f
-        start = f.params
+        if start is None:
+            start = f.params
+    h = max(fits.values(), key=lambda f: f.loglik).hold if fits else None
+    if len(fits) > 1 and not fits[h].converged:  # the winner, to convergence (and the fallback if poor)
+        try:
+            fits[h] = fit_output_error(record, g, model=model, hold=h, start=fits[h].params)
+        except EstimationError as exc:
+            how[f"fit_{h}"] = str(exc)
     if not fits:
         how["torque_hold"] = ("given" if hold else "assumed zoh") + ": the output-error fit failed"
         return Calibration(sigma_theta=floor, hold=hold or "zoh", rate=record.rate, how=how)

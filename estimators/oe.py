@@ -85,6 +85,8 @@ class OEFit:
         Simulations run.
     at_bound : tuple of str
         Parameters that ended on a bound of :data:`LOG_BOUNDS` (the record does not determine them).
+    converged : bool
+        The optimiser met its tolerance (not its budget).
     """
 
     tissue: TissueModel
@@ -99,6 +101,7 @@ class OEFit:
     residual: np.ndarray
     nfev: int
     at_bound: tuple[str, ...]
+    converged: bool = True
 
     @property
     def n_params(self) -> int:
@@ -142,22 +145,28 @@ class _Problem:
         x0 = th[self.np:] * self.sc if self.fit_x0 else x0_fixed
         return p, x0
 
-    def simulate(self, th: np.ndarray, sens: bool):
-        key = (th.tobytes(), sens)
-        if self._key is not None and (self._key == key or (self._key[0] == key[0] and self._key[1] and not sens)):
+    #: Sensitivities during the iterations: 'cheap' (the Jacobian frozen over a step, ~2x faster)
+    #: steers Gauss-Newton as well; the covariance is taken with 'exact' ones.
+    sens_mode = "cheap"
+
+    def simulate(self, th: np.ndarray, mode: str):
+        # one simulation per iterate: least_squares asks for the residuals, then the Jacobian at
+        # the same point (a trust-region step is almost always accepted on this problem)
+        key = (th.tobytes(), mode)
+        if self._key == key:
             return self._sim
         p, x0 = self.unpack(th, self.x0_fixed)
         x, s = simulate_record(x0, self.tau, self.hold, self.rec.dt, self.nsub, self.cls.model_id, p, self.gp,
-                               self.sc, want_sens="exact" if sens else False)
+                               self.sc, want_sens=mode)
         self._key, self._sim = key, (x, s)
         return x, s
 
     def residuals(self, th: np.ndarray) -> np.ndarray:
-        x, _ = self.simulate(th, False)
+        x, _ = self.simulate(th, self.sens_mode)
         return (self.z - x[:, :2] / self.sigma).ravel()
 
     def jacobian(self, th: np.ndarray) -> np.ndarray:
-        _, s = self.simulate(th, True)
+        _, s = self.simulate(th, self.sens_mode)
         # d theta_j[n] / d(x0 scaled, log p), weighted: columns (log p..., x0/sc...)
         sp = s[:, :2, self.nx:]
         cols = [sp]
@@ -241,6 +250,7 @@ def _newey_west(g: np.ndarray, lag: int) -> np.ndarray:
 
 def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(reported, Fisher bound) covariance of log p, the initial state a nuisance."""
+    prob.sens_mode = "exact"
     J = prob.jacobian(th)  # (2n, q), residuals already divided by sigma
     q = J.shape[1]
     A = J.T @ J
@@ -270,7 +280,7 @@ def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray) -> tuple[np.nd
 
 def fit_output_error(record: Record, gripper: GripperParams | None = None, *, model: str = "kelvin-voigt",
                      hold: str = "cubic", sigma_theta=None, start=None, nsub: int | None = None,
-                     fit_initial_state: bool = True, max_nfev: int = 60) -> OEFit:
+                     fit_initial_state: bool = True, max_nfev: int = 60, fallback: bool = True) -> OEFit:
     """Output-error fit of ``model`` to ``record`` (see the module docstring).
 
     Parameters
@@ -295,6 +305,10 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         Fit the initial jaw state too (default), or take it from the first samples.
     max_nfev : int
         Most simulations per fit.
+    fallback : bool
+        When the first fit leaves residuals far above the noise floor, retry from a coarse grid of
+        starts over the tissue range (default). Off when comparing candidate holds or models from a
+        good start: a poor fit is then the answer, not a failure.
 
     Raises
     ------
@@ -346,7 +360,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         chi2 = 2.0 * s.cost / s.fun.size  # ~1 when the fit reaches the noise
         return (not np.isfinite(chi2)) or (refine and chi2 > 4.0)
 
-    if poor(sol):
+    if fallback and poor(sol):
         best = sol
         for cand in _grid_starts(cls, start):
             p2, s2 = solve(sigma, pack(cand, x0_guess, probe), max(8, max_nfev // 4))
@@ -389,7 +403,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     D = np.outer(p, p)
     return OEFit(tissue=cls.from_array(p), params=p, cov=rep_log * D, crlb=fisher_log * D, x0=np.asarray(x0, float),
                  sigma_theta=(float(sig_ml[0]), float(sig_ml[1])), hold=hold, loglik=loglik, n=n,
-                 residual=res, nfev=int(nfev), at_bound=at_bound)
+                 residual=res, nfev=int(nfev), at_bound=at_bound, converged=bool(sol.status > 0))
 
 
 @register("oe")
