@@ -97,6 +97,7 @@ __all__ = [
     "SENS_CHEAP",
     "SENS_EXACT",
     "STATUS_OK",
+    "STATUS_SHAPE",
     "Workspace",
     "make_workspace",
     "torque_poly",
@@ -110,6 +111,7 @@ __all__ = [
     "default_substeps",
     "default_scale",
     "copy_factors",
+    "reset_workspace",
     "workspace_stats",
 ]
 
@@ -128,11 +130,12 @@ HOLD_IDS = {"zoh": 0, "linear": 1, "cubic": 3}
 SENSITIVITIES = ("none", "cheap", "exact")
 SENS_NONE, SENS_CHEAP, SENS_EXACT = 0, 1, 2
 
-STATUS_OK, STATUS_NEWTON, STATUS_SINGULAR, STATUS_NONFINITE = 0, 1, 2, 3
+STATUS_OK, STATUS_NEWTON, STATUS_SINGULAR, STATUS_NONFINITE, STATUS_SHAPE = 0, 1, 2, 3, 4
 _STATUS_TEXT = {
     STATUS_NEWTON: "the Newton iteration of the implicit stages did not converge",
     STATUS_SINGULAR: "a Newton matrix was singular",
     STATUS_NONFINITE: "the state became non-finite",
+    STATUS_SHAPE: "the work arrays do not fit the state (make_workspace(nx, n_p) of this model)",
 }
 
 #: Newton tolerance, scaled units (with the angle noise as scale: 1e-9 of it), and relative.
@@ -237,6 +240,14 @@ def _new_workspace(nx, n_p):
         np.zeros((3, nx, n_p)),
         info,
     )
+
+
+@_jit
+def reset_workspace(ws):
+    """Forget the Newton matrices and the predictor kept in ``ws`` (the next step starts afresh)."""
+    ws.info[_I_FACTORED] = 0.0
+    ws.info[_I_PRED] = 0.0
+    ws.info[_I_FACCON] = 1.0
 
 
 @_jit
@@ -716,7 +727,12 @@ def step_core(ys, tp, h, nsub, model_id, p, gp, sc, mode, S, ws):
     2^-:data:`MAX_HALVINGS` of it (a kink of the force, Hunt-Crossley's contact, is where that
     happens); the result then still is a Radau solution, on a finer grid.
     """
-    for r in range(ys.shape[0]):
+    nx = ys.shape[0]
+    # (compiled without bounds checks: arrays that do not fit would be written out of bounds)
+    if (ws.mr.shape[0] != nx or ws.dfp.shape[0] != p.shape[0] or sc.shape[0] != nx or S.shape[0] != nx
+            or S.shape[1] != nx + p.shape[0] or tp.shape[0] != 4 or tp.shape[1] != 2 or nsub < 1):
+        return STATUS_SHAPE
+    for r in range(nx):
         ws.isc[r] = 1.0 / sc[r]
     base = 1.0 / nsub
     for sub in range(nsub):
@@ -748,6 +764,9 @@ def record_core(ys0, tau, hold_id, h, nsub, model_id, p, gp, sc, mode, ys_out, s
     """
     nx = ys0.shape[0]
     nc = nx + p.shape[0]
+    if (ys_out.shape[0] < tau.shape[0] or ys_out.shape[1] != nx or tau.shape[1] != 2
+            or (mode != SENS_NONE and (s_out.shape[0] < tau.shape[0] or s_out.shape[1] != nx or s_out.shape[2] != nc))):
+        return STATUS_SHAPE, -1
     ys = ys0.copy()
     S = np.zeros((nx, nc))
     for r in range(nx):

@@ -30,6 +30,7 @@ from .controller import OpenLoop, SafeGrip, closed_loop, grip_status, safe_grip_
 from .dynamics import accelerations_core
 from .measure import Noise, apply_noise
 from .params import GripperParams, ParameterError, Tissue, TissueSchedule
+from .tissue import TissueModel
 
 __all__ = ["simulate", "ENGINES", "COLUMNS", "STATE_SCALE", "DEFAULT_RTOL"]
 
@@ -68,11 +69,14 @@ def _validate(duration, rate, engine, rtol, ctrl, tissue):
         raise ParameterError(f"simulate: unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
     if not isinstance(ctrl, (SafeGrip, OpenLoop)):
         raise ParameterError(f"simulate: controller must be SafeGrip or OpenLoop, got {ctrl!r}")
-    if isinstance(tissue, Tissue):
-        return TissueSchedule.constant(tissue)
-    if isinstance(tissue, TissueSchedule):
-        return tissue
-    raise ParameterError(f"simulate: tissue must be a Tissue or TissueSchedule, got {tissue!r}")
+    if isinstance(tissue, TissueModel):
+        tissue = TissueSchedule.constant(tissue)
+    if not isinstance(tissue, TissueSchedule):
+        raise ParameterError(f"simulate: tissue must be a Tissue or TissueSchedule, got {tissue!r}")
+    if tissue.model != Tissue.model:
+        raise ParameterError(f"simulate: the {engine!r} engine simulates Kelvin-Voigt tissue (Tissue(c, k)), got "
+                             f"{tissue.model}; use microgrip.integrate.simulate_record for the other models")
+    return tissue
 
 
 def _integrate_fast(seg_times, x0, gp, tis, mode, cp, spec_a, spec_b, rtol):

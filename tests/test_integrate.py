@@ -360,6 +360,17 @@ def test_bad_settings_raise_setting_errors(kwargs, word):
         I.simulate_record(**args)
 
 
+def test_compiled_api_refuses_work_arrays_of_another_model():
+    zener_ws = I.make_workspace(5, 3)
+    ys = np.zeros(4)
+    S = np.eye(4, 6)
+    sc = scale_of(MODELS["case1"])
+    st = I.step_core(ys, np.zeros((4, 2)), H, 1, 0, MODELS["case1"].as_array(), GP, sc, I.SENS_CHEAP, S, zener_ws)
+    assert st == I.STATUS_SHAPE
+    with pytest.raises(SettingError, match="Kelvin-Voigt"):
+        simulate(ZE, OpenLoop(), duration=0.01)
+
+
 def test_solver_failure_is_a_solver_error_naming_the_sample():
     # the jaws spun through the sample by 1e5 rad/s^2 ... the integrator must say where, not return garbage
     tau = np.zeros((50, 2))
