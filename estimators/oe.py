@@ -32,13 +32,13 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.optimize
-from microgrip.integrate import default_substeps, simulate_record
-from microgrip.tissue import TissueModel, model_class
 
 from microgrip.calibrate import HOLDS, noise_floor
 from microgrip.errors import NotIdentifiableError, SettingError, SolverError
+from microgrip.integrate import default_substeps, simulate_record
 from microgrip.params import GripperParams
 from microgrip.records import Record
+from microgrip.tissue import TissueModel, model_class
 from microgrip.validation import choice, integer, pair
 
 from .base import BatchEstimator, BatchResult, Context, register
@@ -145,9 +145,11 @@ class _Problem:
         x0 = th[self.np:] * self.sc if self.fit_x0 else x0_fixed
         return p, x0
 
-    #: Sensitivities during the iterations: 'cheap' (the Jacobian frozen over a step, ~2x faster)
-    #: steers Gauss-Newton as well; the covariance is taken with 'exact' ones.
-    sens_mode = "cheap"
+    #: Sensitivities of the iterations. 'exact' (implicit-function theorem at every stage): the
+    #: 'cheap' ones (Jacobian frozen over a step, ~2x faster) are off by up to 50 % in the parameter
+    #: columns on stiff, viscous samples and Hunt-Crossley contact, where the Jacobian changes
+    #: within a step.
+    sens_mode = "exact"
 
     def simulate(self, th: np.ndarray, mode: str):
         # one simulation per iterate: least_squares asks for the residuals, then the Jacobian at
@@ -401,6 +403,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     at_bound = tuple(name for i, name in enumerate(cls.param_names)
                      if th[i] <= lo[i] + 1e-6 or th[i] >= hi[i] - 1e-6)
     D = np.outer(p, p)
+    rep_log, fisher_log = 0.5 * (rep_log + rep_log.T), 0.5 * (fisher_log + fisher_log.T)
     return OEFit(tissue=cls.from_array(p), params=p, cov=rep_log * D, crlb=fisher_log * D, x0=np.asarray(x0, float),
                  sigma_theta=(float(sig_ml[0]), float(sig_ml[1])), hold=hold, loglik=loglik, n=n,
                  residual=res, nfev=int(nfev), at_bound=at_bound, converged=bool(sol.status > 0))

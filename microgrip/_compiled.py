@@ -6,13 +6,13 @@ numpy/python-control code uses, so the engines cannot drift apart.
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 
 from . import controller as _controller
 from . import dynamics as _dynamics
 from . import kinematics as _kinematics
 from . import signals as _signals
+from ._numba_cache import cached_jit
 from .layout import (
     CP_WF,
     GP_I2,
@@ -28,7 +28,7 @@ from .layout import (
     PK_MODE,
 )
 
-_jit = numba.njit(cache=False)
+_jit = cached_jit()
 
 chain = _jit(_kinematics.chain_core)
 u_dot = _jit(_kinematics.u_dot_core)

@@ -66,9 +66,9 @@ from __future__ import annotations
 import math
 from collections import namedtuple
 
-import numba
 import numpy as np
 
+from ._numba_cache import cached_jit
 from .dynamics import accelerations_kin_core, jacobian_core
 from .errors import SettingError, SolverError
 from .layout import (
@@ -115,14 +115,14 @@ __all__ = [
     "workspace_stats",
 ]
 
-_jit = numba.njit(cache=False, fastmath=False)
+_jit = cached_jit(fastmath=False)
 # The stepping kernels allocate nothing (the workspace holds every array), so they are compiled
 # without numba's reference counting: with it, each use of an array argument or workspace field
 # costs an atomic increment/decrement pair, and they made ~70 % of the step's time (perf).
-_kernel = numba.njit(cache=False, fastmath=False, _nrt=False)
+_kernel = cached_jit(fastmath=False, _nrt=False)
 # Small helpers are inlined into their callers at numba's IR level (a call with array arguments
 # costs more than most of these helpers' work).
-_inline = numba.njit(cache=False, fastmath=False, inline="always")
+_inline = cached_jit(fastmath=False, inline="always")
 
 HOLDS = ("zoh", "linear", "cubic")
 #: Hold id = degree of the torque polynomial (2, the quadratic, is what ``cubic`` degrades to).

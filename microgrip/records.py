@@ -290,7 +290,8 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.nd
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s; sort by t and drop duplicate rows")
     i_idx = np.arange(n, dtype=float)
-    dt, t0 = np.polyfit(i_idx, t, 1)
+    t0 = float(t[0])
+    dt = float(t[-1] - t[0]) / (n - 1)
     dev = np.abs(t - (t0 + dt * i_idx))
     worst = int(np.argmax(dev))
     if dev[worst] > TIME_JITTER * dt:

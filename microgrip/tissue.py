@@ -29,10 +29,10 @@ from __future__ import annotations
 from dataclasses import astuple, dataclass
 from typing import ClassVar
 
-import numba
 import numpy as np
 from numba.extending import register_jitable
 
+from ._numba_cache import cached_jit
 from .errors import SettingError
 from .layout import (
     HC_B,
@@ -155,7 +155,7 @@ def force_partials_core(model_id, p, pcx, u, u_dot, xm, n_extra, n_logp, dfp, dg
     return f0, g0, f_u, f_v, f_x, g_u, g_v, g_x
 
 
-@numba.njit(cache=False)
+@cached_jit()
 def _force_many(model_id, p, u, u_dot, xm, f_out, g_out):
     for i in range(u.shape[0]):
         f, g = force_core(model_id, p, u[i], u_dot[i], xm[i])

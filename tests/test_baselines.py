@@ -8,6 +8,7 @@ from conftest import motion_then_rest, record
 
 from estimators import Context, EstimatorError
 from estimators.baselines import StaticStiffness
+from estimators.calibration import calibrate
 from estimators.runner import run as run_estimator
 from microgrip.params import GripperParams, Tissue
 
@@ -21,7 +22,8 @@ def moving_then_rest():
 
 
 def run(est, rec):
-    return run_estimator(est, rec, derivatives="measured")
+    # the estimator's own uncertainty: no calibration fit, no Cramer-Rao floor
+    return run_estimator(est, rec, derivatives="measured", calibration=calibrate(rec, fit=False), bound=False)
 
 
 def test_static_k_at_rest(moving_then_rest):
