@@ -31,9 +31,14 @@ __all__ = [
     "Replay",
     "evaluate_core",
     "SignalError",
+    "HOLDS",
 ]
 
-KIND_ZERO, KIND_SINES, KIND_CHIRP, KIND_TABLE = 0, 1, 2, 3
+KIND_ZERO, KIND_SINES, KIND_CHIRP, KIND_TABLE, KIND_HELD = 0, 1, 2, 3, 4
+#: How a :class:`Replay` holds its samples, and the ids the compiled kernel reads (= the degree of
+#: the polynomial, as :data:`microgrip.integrate.HOLD_IDS`).
+HOLDS = ("zoh", "linear", "cubic")
+HOLD_IDS = {"zoh": 0, "linear": 1, "cubic": 3}
 
 
 #: Deprecated alias: a malformed signal is a :class:`microgrip.errors.SettingError`.
@@ -81,6 +86,47 @@ def evaluate_core(kind, p, t):
         t0, t1 = p[lo], p[lo + 1]
         v0, v1 = p[lo + n], p[lo + 1 + n]
         return v0 + (v1 - v0) * (t - t0) / (t1 - t0)
+    if kind == KIND_HELD:
+        # p = [n, hold_id, t_1..t_n, v_1..v_n]: the samples held as microgrip.integrate.torque_poly
+        # holds them (0 zoh, 1 linear, 3 the causal cubic), held outside [t_1, t_n]
+        n = int(p[0])
+        o_v = 2 + n
+        if t <= p[2]:
+            return p[o_v]
+        if t >= p[1 + n]:
+            return p[o_v + n - 1]
+        lo, hi = 0, n - 1
+        while hi - lo > 1:  # bisection: last sample with t_k <= t
+            mid = (lo + hi) // 2
+            if p[2 + mid] <= t:
+                lo = mid
+            else:
+                hi = mid
+        f0 = p[o_v + lo]
+        order = int(p[1])
+        if order == 0:
+            return f0
+        h = p[3 + lo] - p[2 + lo]
+        s = (t - p[2 + lo]) / h
+        f1 = p[o_v + lo + 1]
+        if order > lo + 1:
+            order = lo + 1
+        if order == 1:
+            return f0 + s * (f1 - f0)
+        r1 = (p[2 + lo] - p[1 + lo]) / h
+        if order == 3:
+            r2 = (p[1 + lo] - p[lo]) / h
+            if not (abs(r1 - 1.0) < 1e-6 and abs(r2 - 1.0) < 1e-6):
+                order = 2
+        fm = p[o_v + lo - 1]
+        if order == 2:
+            dp = f1 - f0
+            p2 = (fm - f0 + r1 * dp) / (r1 * (1.0 + r1))
+            return f0 + s * ((dp - p2) + s * p2)
+        fmm = p[o_v + lo - 2]
+        b = 0.5 * (f1 + fm - 2.0 * f0)
+        c = (f0 - fmm + 4.0 * b - (f1 - fm)) / 6.0
+        return f0 + s * ((0.5 * (f1 - fm) - c) + s * (b + s * c))
     return 0.0
 
 
@@ -313,10 +359,24 @@ class PRBS(Signal):
 
 @dataclass(frozen=True)
 class Replay(Signal):
-    """A recorded signal, linearly interpolated between samples and held outside them."""
+    """A recorded signal: its samples held by ``hold`` between them, and held outside them.
+
+    ``hold`` (what happens between the samples ``(t_n, v_n)``):
+
+    ``linear`` (default)
+        v_n -> v_n+1 linearly.
+    ``zoh``
+        v_n from t_n until t_n+1 (piecewise constant, right-continuous: what a DAC does, and what
+        a digital controller's output is). Every sample is then a jump (:meth:`breakpoints`).
+    ``cubic``
+        The causal cubic through v_n-2..v_n+1 on [t_n, t_n+1] (quadratic, then linear, near the
+        start; quadratic where the spacing is not uniform), the same polynomial as
+        :func:`microgrip.integrate.torque_poly`.
+    """
 
     times: tuple[float, ...]
     values: tuple[float, ...]
+    hold: str = "linear"
 
     def __post_init__(self):
         t = np.asarray(self.times, float)
@@ -329,6 +389,16 @@ class Replay(Signal):
             i = int(np.argmax(np.diff(t) <= 0))
             raise SignalError(f"Replay times must increase strictly: t[{i + 1}] = {t[i + 1]!r} "
                               f"after t[{i}] = {t[i]!r}")
+        if not isinstance(self.hold, str) or self.hold not in HOLDS:
+            raise SignalError(f"Replay.hold must be one of {', '.join(map(repr, HOLDS))}, got {self.hold!r}")
 
     def spec(self):
-        return _table(self.times, self.values)
+        if self.hold == "linear":
+            return _table(self.times, self.values)
+        t = np.asarray(self.times, float)
+        return KIND_HELD, np.concatenate([[len(t), HOLD_IDS[self.hold]], t, np.asarray(self.values, float)])
+
+    def breakpoints(self):
+        if self.hold == "zoh":
+            return np.asarray(self.times, float)[1:]
+        return np.empty(0)

@@ -46,3 +46,34 @@ def test_replay_interpolates_linearly_and_rejects_bad_axes():
         Replay((0.0, 1.0, 1.0), (0, 1, 2))
 
 
+
+
+def test_replay_holds_zoh_piecewise_constant_and_jumps_at_every_sample():
+    r = Replay((0.0, 1.0, 3.0), (1.0, 2.0, -1.0), hold="zoh")
+    np.testing.assert_array_equal(r([-1.0, 0.0, 0.5, 0.999, 1.0, 2.9, 3.0, 7.0]), [1, 1, 1, 1, 2, 2, -1, -1])
+    np.testing.assert_array_equal(r.breakpoints(), [1.0, 3.0])
+    assert len(Replay((0.0, 1.0), (0.0, 1.0)).breakpoints()) == 0  # linear: no jumps
+    with pytest.raises(SignalError, match="hold"):
+        Replay((0.0, 1.0), (0.0, 1.0), hold="spline")
+
+
+def test_replay_cubic_is_the_integrators_causal_cubic():
+    from microgrip import integrate as I
+
+    rng = np.random.default_rng(4)
+    h = 1e-4
+    t = np.arange(12) * h
+    v = rng.normal(0.0, 1e-10, 12)
+    tau = np.column_stack([v, np.zeros(12)])
+    for hold, hid in (("cubic", 3), ("linear", 1), ("zoh", 0)):
+        r = Replay(tuple(t), tuple(v), hold=hold)
+        for n in range(11):  # the first intervals degrade to linear, then quadratic, as the integrator's
+            s = np.array([0.0, 0.3, 0.75, 0.999])
+            tp = I.torque_poly(hid, tau, n)
+            want = [I.torque_at(tp, x, 0) for x in s]
+            np.testing.assert_allclose(r(t[n] + s * h), want, rtol=1e-9, atol=1e-22)
+    # non-uniform spacing: the quadratic through the last three samples (exact for a parabola)
+    tn = np.array([0.0, 1.0, 1.5, 3.0, 3.2, 4.0])
+    par = 2.0 - tn + 0.5 * tn**2
+    x = np.linspace(3.2, 4.0, 5)
+    np.testing.assert_allclose(Replay(tuple(tn), tuple(par), hold="cubic")(x), 2.0 - x + 0.5 * x**2, rtol=1e-12)
