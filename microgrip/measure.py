@@ -14,7 +14,7 @@ import pandas as pd
 
 from .params import ParameterError
 
-__all__ = ["ChannelNoise", "Noise", "apply_noise", "MEASURED_CHANNELS"]
+__all__ = ["ChannelNoise", "Noise", "apply_noise", "unit_draws", "MEASURED_CHANNELS"]
 
 MEASURED_CHANNELS = ("theta2", "theta4", "tau2", "tau4")
 
@@ -77,6 +77,19 @@ class Noise:
         return Noise(self.theta2, self.theta4, self.tau2, self.tau4, seed)
 
 
+def unit_draws(noise: Noise, n: int) -> dict[str, np.ndarray]:
+    """The unit-variance white draws (n,) of each noisy channel of ``noise``, by channel name.
+
+    Channel i draws from the i-th child of ``numpy.random.SeedSequence(noise.seed)`` (in the
+    order of :data:`MEASURED_CHANNELS`): what :func:`apply_noise` adds, times the channel's
+    standard deviation. A closed loop that feeds the sensor noise back draws it here, before it
+    runs.
+    """
+    children = np.random.SeedSequence(noise.seed).spawn(len(MEASURED_CHANNELS))
+    return {name: np.random.default_rng(child).standard_normal(n)
+            for name, child in zip(MEASURED_CHANNELS, children, strict=False) if getattr(noise, name) is not None}
+
+
 def apply_noise(data: pd.DataFrame, noise: Noise | None) -> pd.DataFrame:
     """A copy of ``data`` whose measured channels carry ``noise``.
 
@@ -86,14 +99,10 @@ def apply_noise(data: pd.DataFrame, noise: Noise | None) -> pd.DataFrame:
     out = data.copy()
     if noise is None:
         return out
-    children = np.random.SeedSequence(noise.seed).spawn(len(MEASURED_CHANNELS))
-    for name, child in zip(MEASURED_CHANNELS, children, strict=False):
-        spec = getattr(noise, name)
-        if spec is None:
-            continue
+    for name, draw in unit_draws(noise, len(data)).items():
         clean = data[name].to_numpy(float)
-        sd = spec.std(clean)
+        sd = getattr(noise, name).std(clean)
         if f"{name}_true" not in out.columns:
             out[f"{name}_true"] = clean
-        out[name] = clean + sd * np.random.default_rng(child).standard_normal(clean.shape)
+        out[name] = clean + sd * draw
     return out
