@@ -45,8 +45,11 @@ from .layout import (  # noqa: F401  (CP_* re-exported: their historical home)
 )
 from .params import GripperParams, ParameterError
 from .signals import Ramp, Signal, Zero
+from .tissue import TissueModel
+from .validation import flag, number
 
-__all__ = ["SafeGrip", "OpenLoop", "safe_grip_core", "controller_system", "closed_loop", "grip_status"]
+__all__ = ["SafeGrip", "OpenLoop", "safe_grip_core", "discrete_safe_grip_core", "filter_zoh", "check_sample_time",
+           "controller_system", "closed_loop", "grip_status"]
 
 #: Width of the compression guard's smooth onset, as a fraction of |u_min|.
 GUARD_WIDTH = 0.002
@@ -84,6 +87,11 @@ class SafeGrip:
         Corner of the critically damped low-pass on the measured th4, rad/s.
     excitation : Signal
         Added to tau2 (a dither for estimation); zero by default.
+    discrete : bool
+        Run the law as a digital controller at the simulation's output rate: at each sample it
+        reads the *measured* angles (with the sensor noise, which is thereby fed back), updates
+        its state by :func:`discrete_safe_grip_core` and holds tau2 until the next sample (zoh).
+        False (default): the continuous law of the paper's Simulink setting.
     """
 
     th4_ref: float = -5e-6
@@ -96,8 +104,10 @@ class SafeGrip:
     ref_rise: float = 0.05
     filter_frequency: float = 300.0
     excitation: Signal = field(default_factory=Zero)
+    discrete: bool = False
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "discrete", flag("SafeGrip.discrete", self.discrete))
         for name in ("th4_ref", "kp", "ki", "tracking_time", "tau_max", "u_min", "guard_gain", "ref_rise",
                      "filter_frequency"):
             v = getattr(self, name)
@@ -161,16 +171,67 @@ def safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp):
     return tau, dz, th4f_ddot, guard, raw
 
 
+def filter_zoh(wf: float, dt: float) -> np.ndarray:
+    """Exact zero-order-hold discretisation of the critically damped low-pass on th4.
+
+    The filter x' = A x + B th4, x = (th4f, th4f_dot), A = [[0, 1], [-wf^2, -2 wf]], B = (0, wf^2),
+    with th4 held over a sample: x[k+1] = Phi x[k] + Gamma th4[k]. Returns (Phi00, Phi01, Phi10,
+    Phi11, Gamma0, Gamma1); Phi = e^(A dt) = e^(-wf dt) [[1 + wf dt, dt], [-wf^2 dt, 1 - wf dt]],
+    Gamma = (I - Phi) (1, 0) (unit static gain).
+    """
+    a = wf * dt
+    e = math.exp(-a)
+    phi = np.array([e * (1.0 + a), e * dt, -e * wf * a, e * (1.0 - a)])
+    return np.array([*phi, 1.0 - phi[0], -phi[2]])
+
+
+@register_jitable
+def discrete_safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp, fz, dt):
+    """One sample of the digital safe grip. Returns (tau2, z, th4f, th4f_dot at the next sample,
+    guard torque, unsaturated torque).
+
+    The continuous law (:func:`safe_grip_core`) evaluated on the sampled, *measured* angles: the
+    torque it gives is held until the next sample; the integrator advances by its rate held over
+    the sample (z + dt dz/dt: back-calculation included, stable for dt < 2 tracking_time); the
+    low-pass on th4 is its exact zero-order-hold discretisation ``fz`` (:func:`filter_zoh`).
+    """
+    tau, dz, _, guard, raw = safe_grip_core(z, th4f, th4f_dot, th2, th4, ref, excitation, cp, gp)
+    z_next = z + dt * dz
+    f_next = fz[0] * th4f + fz[1] * th4f_dot + fz[4] * th4
+    fd_next = fz[2] * th4f + fz[3] * th4f_dot + fz[5] * th4
+    return tau, z_next, f_next, fd_next, guard, raw
+
+
+def check_sample_time(ctrl: SafeGrip, dt: float) -> float:
+    """``dt`` (s) if the digital safe grip can run at it, else a one-line SettingError.
+
+    The integrator's back-calculation term decays by (1 - dt / tracking_time) a sample: the
+    digital law needs dt < tracking_time (and a rate that resolves the jaws anyway).
+    """
+    dt = number("the safe grip's sample time", dt, positive=True, unit="s")
+    if dt >= ctrl.tracking_time:
+        raise ParameterError(f"a digital safe grip needs a sample time below its tracking_time "
+                             f"({ctrl.tracking_time:g} s), got {dt:g} s: raise the rate above "
+                             f"{1.0 / ctrl.tracking_time:g} Hz")
+    return dt
+
+
 def controller_system(ctrl: SafeGrip, gripper: GripperParams | None = None,
-                      name: str = "safe_grip") -> ct.NonlinearIOSystem:
-    """The safe-grip law as a python-control system.
+                      name: str = "safe_grip", dt: float | None = None) -> ct.NonlinearIOSystem:
+    """The safe-grip law as a python-control system; with ``dt`` (s), the digital one.
 
     States ``z`` (integrator, N m), ``theta4_f`` (rad), ``theta4_f_dot`` (rad/s); inputs
     ``theta2, theta4`` (measured, rad), ``th4_ref`` (rad), ``excitation`` (N m); outputs ``tau2``
     (applied, N m) and ``tau4`` (= 0).
+
+    With ``dt`` the block is discrete (timebase ``dt``): its output is the torque computed from
+    the inputs sampled at t_k, to be held until t_k+1, and its update is
+    :func:`discrete_safe_grip_core` (the compiled kernel the simulator's digital loop runs).
     """
     cp = ctrl.as_array()
     gp = (gripper or GripperParams()).as_array()
+    if dt is not None:
+        return _discrete_controller_system(ctrl, cp, gp, check_sample_time(ctrl, dt), name)
 
     def updfcn(t, x, u, params):
         _, dz, ddf, _, _ = safe_grip_core(x[0], x[1], x[2], u[0], u[1], u[2], u[3], cp, gp)
@@ -184,36 +245,98 @@ def controller_system(ctrl: SafeGrip, gripper: GripperParams | None = None,
                     inputs=["theta2", "theta4", "th4_ref", "excitation"], outputs=["tau2", "tau4"], name=name)
 
 
-def _source(sig: Signal, name: str) -> ct.NonlinearIOSystem:
-    """A static system whose output is ``sig(t)``: signals enter as exact functions of time."""
+def _discrete_controller_system(ctrl, cp, gp, dt, name):
+    from ._compiled import discrete_safe_grip
+
+    fz = filter_zoh(ctrl.filter_frequency, dt)
+
+    def law(x, u):
+        return discrete_safe_grip(float(x[0]), float(x[1]), float(x[2]), float(u[0]), float(u[1]), float(u[2]),
+                                  float(u[3]), cp, gp, fz, dt)
+
+    def updfcn(t, x, u, params):
+        _, z, f, fd, _, _ = law(x, u)
+        return np.array([z, f, fd])
+
+    def outfcn(t, x, u, params):
+        return np.array([law(x, u)[0], 0.0])
+
+    return ct.nlsys(updfcn, outfcn, states=list(CONTROLLER_STATES),
+                    inputs=["theta2", "theta4", "th4_ref", "excitation"], outputs=["tau2", "tau4"], dt=dt, name=name)
+
+
+def _source(sig: Signal, name: str, dt: float | None = None) -> ct.NonlinearIOSystem:
+    """A static system whose output is ``sig(t)``: signals enter as exact functions of time.
+
+    The parameter ``t_signal_end`` (inf by default) clamps the time at which the signal is
+    evaluated: an integration segment that ends at a jump of the signal sets it to the instant
+    just before, so that no stage at the segment's end sees the value after the jump.
+    """
     from ._compiled import evaluate
 
     kind, p = sig.spec()
-    return ct.nlsys(None, lambda t, x, u, params: np.array([evaluate(kind, p, t)]),
-                    inputs=0, outputs=[name], name=f"{name}_source")
+
+    def outfcn(t, x, u, params):
+        return np.array([evaluate(kind, p, min(float(t), params.get("t_signal_end", math.inf)))])
+
+    kwargs = {} if dt is None else {"dt": dt}
+    return ct.nlsys(None, outfcn, inputs=0, outputs=[name], name=f"{name}_source",
+                    params={"t_signal_end": math.inf}, **kwargs)
 
 
-def closed_loop(ctrl: SafeGrip | OpenLoop, gripper: GripperParams | None = None) -> ct.InterconnectedSystem:
+def _noise_source(noise: np.ndarray, dt: float) -> ct.NonlinearIOSystem:
+    """Discrete source of the angle-sensor noise: row k of ``noise`` (n, 2) at t = k dt, then 0."""
+    table = np.ascontiguousarray(noise, dtype=float)
+
+    def outfcn(t, x, u, params):
+        k = int(round(float(t) / dt))
+        return table[k].copy() if 0 <= k < table.shape[0] else np.zeros(2)
+
+    return ct.nlsys(None, outfcn, inputs=0, outputs=["theta2_noise", "theta4_noise"], name="angle_noise", dt=dt)
+
+
+def closed_loop(ctrl: SafeGrip | OpenLoop, gripper: GripperParams | None = None, tissue: TissueModel | None = None,
+                *, dt: float | None = None, nsub: int | None = None,
+                noise: np.ndarray | None = None) -> ct.InterconnectedSystem:
     """Plant + controller + signal sources closed with ``control.interconnect``.
 
     The result has no external inputs (signals are internal sources) and outputs
-    ``theta2, theta4, u, u_dot, force, tau2, tau4``. Tissue params ``c``, ``k`` pass through to
-    the plant.
+    ``theta2, theta4, u, u_dot, force, tau2, tau4``. The tissue's parameters pass through to the
+    plant as python-control params (``c``, ``k`` for Kelvin-Voigt; ``tissue`` sets the model and
+    the defaults, paper case 1 by default).
+
+    With ``dt`` (s) every block is discrete at that timebase: the gripper is one zero-order-hold
+    step of the compiled integrator a sample (:func:`~microgrip.dynamics.gripper_system`), the
+    safe grip the digital law (:func:`controller_system`), the signals are sampled; ``nsub``: the
+    gripper's Radau steps per sample (its default by default). ``noise``
+    (n, 2), discrete loops only: the angle-sensor noise added to theta2, theta4 at sample k
+    before the controller reads them (the plant's outputs stay noise-free).
     """
-    plant = gripper_system(gripper)
+    if dt is None and isinstance(ctrl, SafeGrip) and ctrl.discrete:
+        raise ParameterError("closed_loop: a discrete SafeGrip runs at a sample time: give dt (s)")
+    if noise is not None and (dt is None or not isinstance(ctrl, SafeGrip)):
+        raise ParameterError("closed_loop: noise is fed back by a digital safe grip only (give dt and a SafeGrip)")
+    plant = gripper_system(gripper, tissue, dt=dt, nsub=nsub)
     outputs = ["gripper.theta2", "gripper.theta4", "gripper.u", "gripper.u_dot", "gripper.force"]
     if isinstance(ctrl, SafeGrip):
-        parts = [plant, controller_system(ctrl, gripper), _source(ctrl.reference, "th4_ref"),
-                 _source(ctrl.excitation, "excitation")]
+        parts = [plant, controller_system(ctrl, gripper, dt=dt), _source(ctrl.reference, "th4_ref", dt),
+                 _source(ctrl.excitation, "excitation", dt)]
+        theta2, theta4 = ["safe_grip.theta2", "gripper.theta2"], ["safe_grip.theta4", "gripper.theta4"]
+        if noise is not None:
+            table = np.asarray(noise, dtype=float)
+            if table.ndim != 2 or table.shape[1] != 2 or not np.isfinite(table).all():
+                raise ParameterError(f"closed_loop: noise must be finite, of shape (n, 2), got shape {table.shape}")
+            parts.append(_noise_source(table, dt))
+            theta2.append("angle_noise.theta2_noise")
+            theta4.append("angle_noise.theta4_noise")
         connections = [
-            ["gripper.tau2", "safe_grip.tau2"], ["gripper.tau4", "safe_grip.tau4"],
-            ["safe_grip.theta2", "gripper.theta2"], ["safe_grip.theta4", "gripper.theta4"],
+            ["gripper.tau2", "safe_grip.tau2"], ["gripper.tau4", "safe_grip.tau4"], theta2, theta4,
             ["safe_grip.th4_ref", "th4_ref_source.th4_ref"],
             ["safe_grip.excitation", "excitation_source.excitation"],
         ]
         outputs += ["safe_grip.tau2", "safe_grip.tau4"]
     elif isinstance(ctrl, OpenLoop):
-        parts = [plant, _source(ctrl.tau2, "tau2"), _source(ctrl.tau4, "tau4")]
+        parts = [plant, _source(ctrl.tau2, "tau2", dt), _source(ctrl.tau4, "tau4", dt)]
         connections = [["gripper.tau2", "tau2_source.tau2"], ["gripper.tau4", "tau4_source.tau4"]]
         outputs += ["tau2_source.tau2", "tau4_source.tau4"]
     else:

@@ -51,7 +51,15 @@ __all__ = [
     "jacobian_core",
     "stored_energy",
     "gripper_system",
+    "DISCRETE_STEP_LIMIT",
 ]
+
+#: omega_jaw h per Radau IIA step of the discrete gripper (:func:`gripper_system` with ``dt``) and
+#: of the digital loop of :func:`microgrip.simulate.simulate`: 4 steps per sample at 10 kHz.
+#: Measured on the digital safe grip (0.2 s at 10 kHz against 16 steps a sample; max error over
+#: max signal, theta4 / theta2), paper cases 1-3: 1 step (integrate.default_substeps' 0.5)
+#: 1e-5 / 3e-6; 2 steps 3e-7 / 9e-8; 3 steps 4e-8 / 1e-8; 4 steps 1e-8 / 3e-9.
+DISCRETE_STEP_LIMIT = 0.15
 
 STATES = ("theta2", "theta4", "theta2_dot", "theta4_dot")
 INPUTS = ("tau2", "tau4")
@@ -213,8 +221,9 @@ def stored_energy(theta2, theta4, theta2_dot, theta4_dot, tissue: TissueModel,
 
 
 def gripper_system(gripper: GripperParams | None = None, tissue: TissueModel | None = None,
-                   name: str = "gripper", tissue_model: str | None = None) -> ct.NonlinearIOSystem:
-    """The gripper as a python-control nonlinear I/O system.
+                   name: str = "gripper", tissue_model: str | None = None, *, dt: float | None = None,
+                   nsub: int | None = None) -> ct.NonlinearIOSystem:
+    """The gripper as a python-control nonlinear I/O system, continuous or (``dt``) discrete.
 
     States ``theta2, theta4`` (rad), ``theta2_dot, theta4_dot`` (rad/s), then the tissue's extra
     states (Zener: ``F_m``, N); inputs ``tau2, tau4`` (N m); outputs ``theta2, theta4`` (rad),
@@ -234,6 +243,19 @@ def gripper_system(gripper: GripperParams | None = None, tissue: TissueModel | N
         System name.
     tissue_model : {'kelvin-voigt', 'hunt-crossley', 'zener'}, optional
         The tissue model (that of ``tissue`` by default).
+    dt : float, optional
+        Sample time, s: a discrete system (timebase ``dt``, the same signal names) whose update
+        is one zero-order-hold interval of the compiled Radau IIA integrator
+        (:func:`microgrip.integrate.step_core`, torques held at their sampled values, ``nsub``
+        steps, state scales :func:`~microgrip.integrate.default_scale` of the tissue). Each update
+        starts afresh (no Newton matrices or predictor carried over), so it is a pure function
+        of (state, torques, params): the digital loop of :func:`microgrip.simulate.simulate`
+        runs the very same step.
+    nsub : int, optional
+        Radau steps per sample (discrete only); by default
+        ``integrate.default_substeps(dt, gripper, limit=DISCRETE_STEP_LIMIT)`` (4 at 10 kHz: ~1e-8
+        of the signal; the integrator's own default, 1 step at 10 kHz, is ~1e-5 off on theta4
+        under a zero-order hold, see :data:`DISCRETE_STEP_LIMIT`).
     """
     gp = (gripper or GripperParams()).as_array()
     cls = model_class(tissue_model) if tissue_model is not None else type(tissue or Tissue(8.4e-6, 2.5e-3))
@@ -245,6 +267,10 @@ def gripper_system(gripper: GripperParams | None = None, tissue: TissueModel | N
     if not isinstance(tissue, cls):
         raise SettingError(f"gripper_system: tissue is {tissue.model}, tissue_model is {cls.model}; give one model")
     default = tissue.as_params()
+    if dt is not None:
+        return _discrete_gripper_system(gripper or GripperParams(), cls, default, name, dt, nsub)
+    if nsub is not None:
+        raise SettingError("gripper_system: nsub sets the substeps of the discrete system: give dt too")
 
     if cls is KelvinVoigt:
         def updfcn(t, x, u, params):
@@ -280,3 +306,44 @@ def gripper_system(gripper: GripperParams | None = None, tissue: TissueModel | N
 
     return ct.nlsys(updfcn, outfcn, states=[*STATES, *cls.extra_names], inputs=list(INPUTS),
                     outputs=list(OUTPUTS), params=default, name=name)
+
+
+def discrete_substeps(dt: float, gripper: GripperParams | None = None) -> int:
+    """Default Radau steps per sample of the discrete gripper: omega_jaw h <= :data:`DISCRETE_STEP_LIMIT`."""
+    from .integrate import default_substeps
+
+    return default_substeps(dt, gripper, limit=DISCRETE_STEP_LIMIT)
+
+
+def _discrete_gripper_system(g: GripperParams, cls, default: dict, name: str, dt, nsub) -> ct.NonlinearIOSystem:
+    from . import _compiled, integrate
+    from .errors import SolverError
+    from .validation import integer, number
+
+    dt = number("gripper_system: dt", dt, positive=True, unit="s")
+    nsub = discrete_substeps(dt, g) if nsub is None else integer("gripper_system: nsub", nsub, lo=1, hi=100_000)
+    gp = g.as_array()
+    model_id, names, nx = cls.model_id, cls.param_names, N_JAW + cls.n_extra
+    work = _compiled.ZohStepper(nx, len(names))
+
+    def _packed(params):
+        return np.array([params[n] for n in names], dtype=float)
+
+    def updfcn(t, x, u, params):
+        p = _packed(params)
+        x_new = np.array(x, dtype=float)
+        st = work.step(x_new, float(u[0]), float(u[1]), dt, nsub, model_id, p, gp,
+                       integrate.default_scale(model_id, p, gp))
+        if st != integrate.STATUS_OK:
+            raise SolverError(f"gripper_system (dt = {dt:g} s): the zero-order-hold step from t = {float(t):.6g} s "
+                              f"failed (status {st}); try nsub={2 * nsub}")
+        return x_new
+
+    def outfcn(t, x, u, params):
+        xm = float(x[N_JAW]) if nx > N_JAW else 0.0
+        _, _, _, uu, ud, f = tissue_accelerations_core(float(x[0]), float(x[1]), float(x[2]), float(x[3]), xm, 0.0,
+                                                       0.0, model_id, _packed(params), gp)
+        return np.array([x[0], x[1], uu, ud, f])
+
+    return ct.nlsys(updfcn, outfcn, states=[*STATES, *cls.extra_names], inputs=list(INPUTS), outputs=list(OUTPUTS),
+                    params=default, dt=dt, name=name)

@@ -144,3 +144,24 @@ def test_gripper_system_with_a_zener_sample_adds_its_state():
         gripper_system(g, HC, tissue_model="zener")
     hc = gripper_system(g, HC)
     assert hc.nstates == 4 and set(hc.params) == {"k", "b", "n"}
+
+
+@pytest.mark.parametrize("tis", MODELS_UNDER_TEST, ids=lambda t: f"{t.model}")
+def test_discrete_gripper_update_is_a_zoh_step_of_the_compiled_integrator(tis):
+    from microgrip import integrate as I
+
+    g, dt = GripperParams(), 1e-4
+    nx = 4 + tis.n_extra
+    x = np.array([-3e-4, -1e-4, 0.3, -0.2, 2e-10][:nx])
+    tau = np.array([[-1e-10, 2e-11], [5e-10, -4e-10]])  # the second row must not matter (zoh)
+    sys = gripper_system(g, tis, dt=dt, nsub=3)
+    assert sys.isdtime(strict=True) and sys.nstates == nx
+    new = sys.dynamics(0.0, x, tau[0])
+    states, _ = I.simulate_record(x, tau, "zoh", dt, 3, tis.model_id, tis.as_array(), g.as_array())
+    np.testing.assert_allclose(new, states[1], rtol=1e-10, atol=1e-10 * np.abs(states[1]).max())
+    assert np.array_equal(sys.dynamics(0.0, x, tau[0]), new)  # a pure function of (state, input, params)
+    out = sys.output(0.0, x, tau[0])
+    cont = gripper_system(g, tis).output(0.0, x, tau[0])
+    np.testing.assert_allclose(out, cont, rtol=1e-12)
+    with pytest.raises(SettingError, match="dt"):
+        gripper_system(g, tis, nsub=2)
