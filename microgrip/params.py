@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, SettingError
-from .tissue import KelvinVoigt, TissueModel
+from .tissue import KelvinVoigt, TissueModel, model_class
 from .validation import number
 
 try:  # Python >= 3.11
@@ -202,10 +202,12 @@ def paper_case(n: int | str) -> Tissue:
         raise SettingError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
 
 
-def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
+def load_toml(path: str | Path) -> tuple[GripperParams, TissueModel | None]:
     """Read ``[gripper]`` and optional ``[tissue]`` tables from a TOML file.
 
     Missing gripper fields take the paper's values; unknown keys are an error (no silent typos).
+    ``[tissue]`` holds Kelvin-Voigt's ``c, k``, or ``model = "hunt-crossley"`` (``k, b, n``) or
+    ``model = "zener"`` (``k_e, k_m, c_m``) and that model's parameters (SI units).
     """
     path = Path(path)
     if path.is_dir():
@@ -222,14 +224,17 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     if unknown:
         raise InputError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [gripper] and [tissue]")
 
-    def build(cls, key: str):
+    def build(cls, key: str, model: str | None = None):
         table = data.get(key, {})
         if not isinstance(table, dict):
             raise InputError(f"{path}: {key} must be a table ([{key}] with name = value lines), got {table!r}")
+        if model is not None:  # [tissue] model = "...": the model's own parameters
+            table = {k: v for k, v in table.items() if k != "model"}
         names = [f.name for f in fields(cls) if f.init]
         bad = sorted(set(table) - set(names))
         if bad:
-            raise InputError(f"{path}: unknown key(s) {', '.join(bad)} in [{key}]; allowed: {', '.join(names)}")
+            allowed = ", ".join(names) + ("" if model is None else f" (the {model} model; and model)")
+            raise InputError(f"{path}: unknown key(s) {', '.join(bad)} in [{key}]; allowed: {allowed}")
         required = [f.name for f in fields(cls) if f.init and f.default is MISSING and f.default_factory is MISSING]
         absent = [n for n in required if n not in table]
         if absent:
@@ -240,5 +245,15 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
             raise InputError(f"{path}: [{key}]: {exc}") from None
 
     gripper = build(GripperParams, "gripper")
-    tissue = build(Tissue, "tissue") if "tissue" in data else None
+    tissue = None
+    if "tissue" in data:
+        table = data["tissue"]
+        if isinstance(table, dict) and "model" in table:
+            try:
+                cls = model_class(table["model"])
+            except SettingError as exc:
+                raise InputError(f"{path}: [tissue] {exc}") from None
+            tissue = build(cls, "tissue", model=cls.model)
+        else:
+            tissue = build(Tissue, "tissue")
     return gripper, tissue

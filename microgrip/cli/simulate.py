@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import argparse
+
 from ..errors import SettingError
-from ._common import positive
+from ._common import key_value, positive
 
 __all__ = ["add_parser", "run"]
 
 INPUTS = ("none", "step", "sine", "multisine", "chirp", "prbs")
+MODELS = ("kelvin-voigt", "hunt-crossley", "zener")
 
 
 def add_parser(sub) -> None:
@@ -15,6 +18,11 @@ def add_parser(sub) -> None:
     s.add_argument("--case", type=int, choices=(1, 2, 3), help="paper sample (default 1)")
     s.add_argument("--c", type=positive("--c"), help="sample damping, N s/m")
     s.add_argument("--k", type=positive("--k"), help="sample stiffness, N/m")
+    s.add_argument("--model", choices=MODELS, default=None,
+                   help="tissue model (default kelvin-voigt); its parameters by --param")
+    s.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="a tissue parameter (SI), repeatable: kelvin-voigt c, k; hunt-crossley k, b, n; "
+                        "zener k_e, k_m, c_m")
     s.add_argument("--gripper", help="TOML file with [gripper] (and optionally [tissue])")
     s.add_argument("--controller", choices=("safe-grip", "open-loop"), default=None,
                    help="safe-grip position control (default) or open-loop torques")
@@ -22,6 +30,9 @@ def add_parser(sub) -> None:
                    help="excitation: added to tau2 under the safe grip, or tau2 itself in open loop")
     s.add_argument("--amplitude", type=positive("--amplitude"), help="excitation amplitude, N m")
     s.add_argument("--torque", help="CSV with t, tau2, tau4 to replay (open loop)")
+    s.add_argument("--hold", choices=("zoh", "linear", "cubic"), default=None,
+                   help="between samples: the --torque replay's hold (default linear); with the safe grip, "
+                        "zoh makes it a digital controller at --rate that holds tau2 and reads the noisy angles")
     s.add_argument("--duration", type=positive("--duration"), default=10.0, help="s (default 10)")
     s.add_argument("--rate", type=positive("--rate"), default=10_000.0, help="Hz (default 10000)")
     s.add_argument("--snr-db", type=float, help="white noise on theta2, theta4 at this SNR (dB re each RMS)")
@@ -40,6 +51,8 @@ def _tissue(args):
     gripper, tissue = (None, None)
     if args.gripper:
         gripper, tissue = load_toml(args.gripper)
+    if args.model is not None or args.param:
+        return gripper, _model_tissue(args)
     if args.c is not None or args.k is not None:
         if args.c is None or args.k is None:
             raise SettingError("give both --c and --k (N s/m and N/m), or --case")
@@ -49,6 +62,43 @@ def _tissue(args):
     elif args.case is not None or tissue is None:
         tissue = paper_case(args.case or 1)
     return gripper, tissue
+
+
+def _model_tissue(args):
+    """The sample of ``--model`` and its ``--param NAME=VALUE`` (each checked, one line if wrong)."""
+    from ..tissue import model_class
+
+    cls = model_class(args.model or "kelvin-voigt")
+    names = ", ".join(f"{n} ({u})" if u else n for n, u in zip(cls.param_names, cls.param_units, strict=True))
+    if args.c is not None or args.k is not None or args.case is not None:
+        given = "--case" if args.case is not None else "--c/--k"
+        raise SettingError(f"give either {given} or --model/--param, not both (the {cls.model} model takes "
+                           f"--param {' '.join(f'{n}=...' for n in cls.param_names)})")
+    params = key_value("--param", args.param)
+    unknown = [k for k in params if k not in cls.param_names]
+    if unknown:
+        raise SettingError(f"--param {unknown[0]}: the {cls.model} model has no such parameter; its parameters: "
+                           f"{names}")
+    missing = [n for n in cls.param_names if n not in params]
+    if missing:
+        raise SettingError(f"--model {cls.model} needs --param {' '.join(f'{n}=VALUE' for n in missing)} "
+                           f"(its parameters: {names})")
+    try:
+        values = {name: positive(f"--param {name}")(text) for name, text in params.items()}
+    except argparse.ArgumentTypeError as exc:
+        raise SettingError(str(exc)) from None
+    try:
+        return cls(**values)
+    except SettingError as exc:
+        raise SettingError(f"--param: {exc}") from None
+
+
+def _describe(tissue) -> str:
+    if tissue.model == "kelvin-voigt":
+        return f"c = {tissue.c:g} N s/m, k = {tissue.k:g} N/m"
+    units = dict(zip(tissue.param_names, tissue.param_units, strict=True))
+    return f"{tissue.model} tissue (" + ", ".join(f"{n} = {v:g}{' ' + units[n] if units[n] else ''}"
+                                                 for n, v in tissue.as_params().items()) + ")"
 
 
 def _excitation(kind: str, amplitude: float, duration: float, seed: int, offset: float = 0.0):
@@ -79,6 +129,9 @@ def run(args) -> int:
     check_output(args.out, inputs, "--out")  # fail before the work, not after
     if args.seed < 0:
         raise SettingError(f"--seed must be >= 0, got {args.seed}")
+    if args.hold is not None and not args.torque and args.controller == "open-loop":
+        raise SettingError("--hold applies to a --torque replay, or to the safe grip (--hold zoh: a digital "
+                           "controller)")
     if args.torque:
         if args.controller == "safe-grip":
             raise SettingError("--torque replays recorded torques in open loop; drop --controller safe-grip")
@@ -86,7 +139,9 @@ def run(args) -> int:
         if rec.t[0] > 0.0 or rec.t[-1] < args.duration:
             raise SettingError(f"--torque {args.torque} covers t = {rec.t[0]:g}..{rec.t[-1]:g} s, not the simulated "
                                f"0..{args.duration:g} s: shorten --duration or extend the file")
-        ctrl = OpenLoop(Replay(tuple(rec.t), tuple(rec.tau[:, 0])), Replay(tuple(rec.t), tuple(rec.tau[:, 1])))
+        hold = args.hold or "linear"
+        ctrl = OpenLoop(Replay(tuple(rec.t), tuple(rec.tau[:, 0]), hold=hold),
+                        Replay(tuple(rec.t), tuple(rec.tau[:, 1]), hold=hold))
     elif args.controller == "open-loop":
         amp = 5e-11 if args.amplitude is None else args.amplitude
         exc = Zero() if args.input == "none" else _excitation(args.input, amp, args.duration, args.seed, offset=-1e-10)
@@ -94,13 +149,16 @@ def run(args) -> int:
     else:
         amp = 1e-11 if args.amplitude is None else args.amplitude
         exc = Zero() if args.input == "none" else _excitation(args.input, amp, args.duration, args.seed)
-        ctrl = SafeGrip(excitation=exc)
+        if args.hold not in (None, "zoh"):
+            raise SettingError(f"--hold {args.hold}: a digital safe grip holds its torque until the next sample "
+                               "(--hold zoh); a linear or cubic hold would need the next sample's torque")
+        ctrl = SafeGrip(excitation=exc, discrete=args.hold == "zoh")
     noise = None if args.snr_db is None else Noise.angles(args.snr_db, seed=args.seed)
     df = simulate(tissue, ctrl, gripper=gripper, duration=args.duration, rate=args.rate, engine=args.engine,
                   noise=noise, rate_sensor=args.rate_sensor, progress=not args.quiet)
     write_csv(df, args.out, inputs=inputs, what="--out")
     print(f"wrote {len(df)} samples ({args.duration:g} s at {args.rate:g} Hz, engine {args.engine}) "
-          f"of c = {tissue.c:g} N s/m, k = {tissue.k:g} N/m to {args.out}")
+          f"of {_describe(tissue)} to {args.out}")
     grip = df.attrs.get("grip")
     if grip:
         print(f"safe grip: {grip['status']}: {grip['reason']}")
