@@ -180,7 +180,7 @@ def test_record_agrees_with_the_fast_engine():
     df = simulate(tis, OpenLoop(tau2=sig), duration=0.05, rate=10_000)
     tau = df[["tau2", "tau4"]].to_numpy()
     states, _ = I.simulate_record(np.zeros(4), tau, "cubic", H, 2, 0, tis.as_array(), GP)
-    ref = df[["theta2", "theta4", "theta2_dot", "theta4_dot"]].to_numpy()
+    ref = df[["theta2_true", "theta4_true", "theta2_dot_true", "theta4_dot_true"]].to_numpy()
     peak = peaks(ref)
     assert np.all(np.abs(states - ref).max(axis=0) <= 1e-4 * peak)  # the cubic hold's error, ~1e-5
 
@@ -367,8 +367,8 @@ def test_compiled_api_refuses_work_arrays_of_another_model():
     sc = scale_of(MODELS["case1"])
     st = I.step_core(ys, np.zeros((4, 2)), H, 1, 0, MODELS["case1"].as_array(), GP, sc, I.SENS_CHEAP, S, zener_ws)
     assert st == I.STATUS_SHAPE
-    with pytest.raises(SettingError, match="Kelvin-Voigt"):
-        simulate(ZE, OpenLoop(), duration=0.01)
+    df = simulate(ZE, OpenLoop(), duration=0.01)  # simulate sizes its own work arrays for every model
+    assert "F_m_true" in df.columns
 
 
 def test_solver_failure_is_a_solver_error_naming_the_sample():
