@@ -16,6 +16,15 @@ law on ``th4_ref - th4``. Around it:
 
 A soft sample (paper case 2) makes ``th4_ref`` unreachable within these limits; the simulation
 detects it and reports it in ``DataFrame.attrs['grip']`` (see :func:`grip_status`).
+
+The digital safe grip (``SafeGrip(discrete=True)``; :func:`discrete_safe_grip_core`, and
+:func:`controller_system` with ``dt``) runs the same law once a sample on the *measured* angles
+and holds its torque until the next sample: the integrator advances by its rate held over the
+sample, the low-pass is its exact zero-order-hold discretisation. It converges to the continuous
+law as the rate rises (first order in dt). The hold's half-sample lag meets the in-phase jaw
+mode: at 2 kHz (omega_jaw dt ~ 2.5) it destabilises the viscous paper case 2 (th4 runs to
+0.02 rad, tau2 to the limit) where the continuous law grips; from 5 kHz on, its grip status
+matches the continuous law's on the three paper cases (2 s runs).
 """
 
 from __future__ import annotations
