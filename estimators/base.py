@@ -156,6 +156,12 @@ class Estimator(abc.ABC):
     def residual(self) -> np.ndarray:
         """Innovation of the last update (a priori residual), in the measurement's units."""
 
+    def reopen(self) -> None:
+        """Re-open the parameter covariance to the prior's, keeping the estimate (called after a
+        detected change, :mod:`estimators.detect`). Recursive estimators override it."""
+        raise SettingError(f"{type(self).__name__} cannot re-open its covariance: change detection needs a "
+                           "recursive estimator (rls, kf, ekf, ukf)")
+
     @property
     def settings(self) -> dict:
         """The constructor's keyword arguments, as stored."""

@@ -21,6 +21,7 @@ from microgrip.regressors import Differentiator, build_regression
 from microgrip.validation import show
 
 from .base import BatchEstimator, BatchResult, Context, Estimator, RegressionEstimator, StateEstimator
+from .detect import Detector
 
 __all__ = ["run", "history_frame"]
 
@@ -52,7 +53,8 @@ def history_frame(t: np.ndarray, names: tuple[str, ...], res: BatchResult, attrs
 
 def run(estimator: Estimator, record: Record, gripper: GripperParams | None = None, *,
         calibration: Calibration | None = None, derivatives: str = "derive",
-        differentiator: Differentiator | None = None, bound: bool = True) -> pd.DataFrame:
+        differentiator: Differentiator | None = None, bound: bool = True,
+        detect: Detector | None = None) -> pd.DataFrame:
     """Run ``estimator`` over ``record`` and return its history.
 
     Parameters
@@ -77,6 +79,10 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         Add the record's Cramér-Rao bound ``<p>_crlb`` (1 sigma, SI) of the data up to each row
         (:func:`estimators.bounds.crlb_history`) and floor ``<p>_std`` at it: no estimator may
         claim more than the record holds. Needs the calibration's output-error fit (NaN otherwise).
+    detect : Detector, optional
+        Change detection on the estimator's residuals (:mod:`estimators.detect`): at each alarm
+        the estimator re-opens its covariance (:meth:`Estimator.reopen`), and the history gets a
+        ``change`` column (1 at the alarms). Recursive estimators only.
 
     Returns
     -------
@@ -104,26 +110,72 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
     attrs = {"estimator": estimator.name or type(estimator).__name__, "settings": repr(estimator.settings),
              "kind": estimator.kind, "calibration": calibration.to_dict()}
     estimator.reset(context)
+    alarms = None
     if isinstance(estimator, RegressionEstimator):
         reg = build_regression(record, g, joints=estimator.joints, derivatives=derivatives,
                                differentiator=differentiator, hold=calibration.hold)
         attrs.update(joints=estimator.joints, derivatives=derivatives)
-        res = estimator.run_batch(reg.y, reg.phi)
+        args = (reg.y, reg.phi)
         t, index = reg.t, reg.index
     elif isinstance(estimator, StateEstimator):
-        res = estimator.run_batch(record.t, record.theta, record.tau)
+        args = (record.t, record.theta, record.tau)
         t, index = record.t, np.arange(record.n)
     elif isinstance(estimator, BatchEstimator):
+        if detect is not None:
+            raise SettingError(f"{estimator.name or type(estimator).__name__} uses the whole record at once: change "
+                               "detection needs a recursive estimator (rls, kf, ekf, ukf)")
         res = estimator.fit(record)
         t, index = record.t, np.arange(record.n)
+        args = None
     else:
         raise SettingError(f"{type(estimator).__name__} must subclass RegressionEstimator, StateEstimator or "
                            "BatchEstimator")
+    if args is not None:
+        if detect is None:
+            res = estimator.run_batch(*args)
+        else:
+            res, alarms = _run_detecting(estimator, args, detect, record.dt)
     names = estimator.param_names
     hist = history_frame(t, names, res, attrs)
+    if alarms is not None:
+        change = np.zeros(len(hist), dtype=int)
+        change[alarms] = 1
+        hist["change"] = change
+        hist.attrs["alarms_s"] = [float(t[a]) for a in alarms]
     if bound:
         _add_bound(hist, record, g, calibration, names, index)
     return hist
+
+
+def _run_detecting(estimator: Estimator, args: tuple, detect: Detector, dt: float) -> tuple[BatchResult, np.ndarray]:
+    """run_batch with change detection: at each alarm the estimator is rewound to the alarm's sample,
+    re-opened, and run on; exactly what a per-sample loop with the detector would do."""
+    import copy
+
+    n = len(args[0])
+    parts, alarms = [], []
+    start = 0
+    while start < n:
+        # the estimator's state at the chunk's start (estimators are plain, deep-copyable objects:
+        # the conformance checks pickle them mid-run), restored in place so the caller's object
+        # ends in the final state, as without detection
+        snapshot = copy.deepcopy(estimator.__dict__)
+        chunk = tuple(a[start:] for a in args)
+        res = estimator.run_batch(*chunk)
+        found = detect.alarms(res.residual, dt)
+        if found.size == 0:
+            parts.append(res)
+            break
+        a = int(found[0])
+        estimator.__dict__.clear()  # rewind to the chunk's start, run to the alarm, re-open there
+        estimator.__dict__.update(snapshot)
+        res = estimator.run_batch(*(c[: a + 1] for c in chunk))
+        parts.append(res)
+        alarms.append(start + a)
+        estimator.reopen()
+        start = start + a + 1
+    out = BatchResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in BatchResult._fields))
+    return out, np.array(alarms, dtype=int)
 
 
 def _add_bound(hist: pd.DataFrame, record: Record, gripper: GripperParams, calibration: Calibration,
