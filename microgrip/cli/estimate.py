@@ -42,6 +42,9 @@ def add_parser(sub) -> None:
     e.add_argument("--r", help="measurement noise variance, (N m)^2 (kf)")
     e.add_argument("--sigma-theta", help="angle noise std, rad (ekf, ukf, oe)")
     e.add_argument("--set", action="append", metavar="NAME=VALUE", help="any other estimator setting")
+    e.add_argument("--detect-changes", action="store_true",
+                   help="detect tissue changes (CUSUM on the residuals, 1 false alarm per 1000 s): re-open the "
+                        "estimate at each alarm; adds a 'change' column and lists the alarm times")
     e.add_argument("--quiet", action="store_true", help="only the result lines")
     e.set_defaults(func=run)
 
@@ -106,7 +109,12 @@ def run(args) -> int:
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
-    hist = run_estimator(est, record, gripper, calibration=cal, derivatives=args.derivatives)
+    detector = None
+    if args.detect_changes:
+        from estimators.detect import Detector
+
+        detector = Detector()
+    hist = run_estimator(est, record, gripper, calibration=cal, derivatives=args.derivatives, detect=detector)
     names = est.param_names
     if len(hist) == 0:
         raise NotIdentifiableError(f"{method} produced no estimate from {args.data}: the record is too short")
@@ -125,7 +133,7 @@ def run(args) -> int:
         raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record (1-sigma bounds "
                                    f"{bounds}): it needs excitation that moves the jaws (a dither on tau2), or more "
                                    "samples")
-    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names)]
+    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names), "change"]
     out = hist[[c for c in cols if c in hist.columns]]
     summary = {
         "microgrip": __version__, "record": str(args.data), "method": method, "settings": est.settings,
@@ -136,6 +144,8 @@ def run(args) -> int:
         "identifiable": {p: bool(e and p not in unknown) for p, e in zip(names, estimated, strict=True)},
         "floored_to_bound_rows": int(hist.attrs.get("floored", 0)),
     }
+    if detector is not None:
+        summary["changes_s"] = list(hist.attrs.get("alarms_s", []))
     if args.out:
         write_csv(out, args.out, inputs=inputs, what="--out")
         write_json(summary, sidecar, inputs=inputs, what="--out's sidecar")
@@ -156,6 +166,9 @@ def run(args) -> int:
     print(f"{method}: " + "; ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
     for p, rel in unknown.items():
         print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
+    if detector is not None:
+        times = hist.attrs.get("alarms_s", [])
+        print(f"changes detected at t = {', '.join(f'{x:.4g}' for x in times)} s" if times else "no change detected")
     if args.out:
         print(f"wrote {len(out)} rows to {args.out} and the summary to {sidecar}")
     return 0
