@@ -21,6 +21,7 @@ keeps working.
 
 from __future__ import annotations
 
+import re
 from typing import ClassVar
 
 __all__ = [
@@ -47,8 +48,15 @@ class MicrogripError(Exception):
     exit_code: ClassVar[int] = EXIT_BAD_INPUT
 
     def __str__(self) -> str:
-        # one line, whatever the caller put in (a path with a newline, a quoted repr...)
-        return " ".join(super().__str__().split())
+        # one line, whatever the caller put in (a path with a newline, a quoted repr...), and
+        # numbers as the user writes them: a message built with {x!r} of a numpy scalar says
+        # np.float64(1.5) under numpy 2; the user wrote 1.5
+        text = " ".join(super().__str__().split())
+        return _NUMPY_BOOL.sub(r"\1", _NUMPY_SCALAR.sub(r"\1", text))
+
+
+_NUMPY_SCALAR = re.compile(r"\bnp\.(?:float|int|uint|bool|complex|str)_?\d*\(([^()]*)\)")
+_NUMPY_BOOL = re.compile(r"\bnp\.(True|False)_")
 
 
 class InputError(MicrogripError, ValueError):

@@ -8,8 +8,9 @@ the user typed it (never ``np.float64(...)``), and one error class: :class:`~mic
 
 from __future__ import annotations
 
+import datetime
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from numbers import Integral, Real
 from typing import Any
 
@@ -32,10 +33,16 @@ def show(value: Any) -> str:
     if isinstance(value, str):
         return repr(value)
     if isinstance(value, (tuple, list)):
-        inner = ", ".join(show(v) for v in value)
+        inner = ", ".join(show(v) for v in value[:8]) + (", ..." if len(value) > 8 else "")
         return f"({inner})" if isinstance(value, tuple) else f"[{inner}]"
     if isinstance(value, np.ndarray):
         return show(value.tolist()) if value.size <= 8 else f"an array of shape {value.shape}"
+    if isinstance(value, (datetime.date, datetime.time)):  # a TOML date or time
+        return f"the date/time {value.isoformat()}"
+    if isinstance(value, Mapping):  # a TOML table
+        inner = ", ".join(f"{k} = {show(v)}" for k, v in list(value.items())[:4])
+        text = f"a table {{{inner}{', ...' if len(value) > 4 else ''}}}"
+        return text if len(text) <= 80 else text[:77] + "..."
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
 
