@@ -33,8 +33,14 @@ import io
 import json
 import math
 import os
+import re
+import shutil
+import stat
 import tempfile
-from collections.abc import Iterable, Mapping
+import warnings
+from collections import Counter
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -42,7 +48,7 @@ from types import MappingProxyType
 import numpy as np
 import pandas as pd
 
-from .errors import InputError, SettingError
+from .errors import InputError, MicrogripError, SettingError
 from .params import GripperParams
 
 __all__ = [
@@ -53,13 +59,19 @@ __all__ = [
     "TRUTH_SUFFIX",
     "TIME_JITTER",
     "MIN_SAMPLES",
+    "MAX_RATE",
     "record_from_frame",
     "read_record",
     "read_torques",
     "read_table",
+    "check_sampling",
+    "check_signals",
     "write_csv",
     "write_json",
     "output_folder",
+    "check_folder",
+    "staged_folder",
+    "write_all",
     "check_output",
     "angle_limit",
     "torque_limit",
@@ -76,7 +88,10 @@ TRUTH_SUFFIX = "_true"
 TIME_JITTER = 0.1
 #: Fewest samples a record may hold.
 MIN_SAMPLES = 10
+#: Highest sample rate accepted, Hz: beyond it no gripper sensor samples (a time axis in the wrong unit).
+MAX_RATE = 1e9
 _DELIMITERS = ",;\t|"
+_WS = r"\s+"  # pandas' separator for runs of white space
 
 
 def angle_limit(gripper: GripperParams) -> float:
@@ -211,67 +226,152 @@ class TorqueRecord:
 
 
 # ------------------------------------------------------------------------------------ reading
-def _sniff_delimiter(first_line: str) -> str:
-    counts = {d: first_line.count(d) for d in _DELIMITERS}
-    best = max(counts, key=counts.get)
-    if counts[best] > 0:
-        return best
-    return ","
+_DELIMITER_NAMES = {",": "comma", ";": "semicolon", "\t": "tab", "|": "bar", " ": "space"}
 
 
-def read_table(path: str | Path, what: str) -> pd.DataFrame:
-    """Read a CSV file (comma, semicolon, tab or bar separated, UTF-8) as strings-or-numbers.
+def _show_delim(d: str) -> str:
+    return f"{d!r} ({_DELIMITER_NAMES.get(d, 'delimiter')})"
 
-    Raises :class:`InputError` when ``path`` is missing, a folder, empty, binary or not CSV.
+
+def _decode(raw: bytes, p: Path, what: str) -> str:
+    """The file's text: UTF-8 (with or without BOM), or UTF-16 with its BOM (Excel's "Unicode
+    text"); anything else is one line saying what was found."""
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        try:
+            return raw.decode("utf-16")
+        except UnicodeDecodeError:
+            raise InputError(f"{p}: starts like UTF-16 text but is not valid UTF-16; save {what} as a UTF-8 "
+                             "CSV file") from None
+    if b"\x00" in raw:
+        raise InputError(f"{p}: not a text file (it holds NUL bytes; {what} must be a UTF-8 CSV text file)")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise InputError(f"{p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); save {what} as a "
+                         "UTF-8 CSV file") from None
+
+
+def _header_delimiter(header: str, p: Path) -> str:
+    """The delimiter of ``header`` (the first line that is not blank or a comment).
+
+    One of :data:`_DELIMITERS` when exactly one of them occurs, runs of white space when none does
+    and the line has several words; two different delimiters in the header is an error that says
+    which were seen.
     """
+    seen = {d: header.count(d) for d in _DELIMITERS if d in header}
+    if len(seen) > 1:
+        counts = ", ".join(f"{n} x {_show_delim(d)}" for d, n in seen.items())
+        raise InputError(f"{p}: the header line mixes delimiters ({counts}): {header[:60]!r}; separate the columns "
+                         "with one delimiter (comma, semicolon or tab)")
+    if seen:
+        return next(iter(seen))
+    return _WS if len(header.split()) > 1 else ","
+
+
+def _header_names(header: str, sep: str) -> list[str]:
+    if sep == _WS:
+        return header.split()
+    try:
+        return [c.strip() for c in next(csv.reader([header], delimiter=sep, skipinitialspace=True))]
+    except (csv.Error, StopIteration):
+        return [c.strip() for c in header.split(sep)]
+
+
+def _read_table(path: str | Path, what: str) -> tuple[pd.DataFrame, str]:
     p = Path(path)
-    if p.is_dir():
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file ({what})") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{p}: cannot read {what} ({getattr(exc, 'strerror', None) or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
         raise InputError(f"{p} is a folder, not {what}: give the CSV file's path")
-    if not p.exists():
-        raise InputError(f"{p}: no such file ({what})")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p} is not a regular file (a device, pipe or socket); {what} must be a CSV file")
     try:
         raw = p.read_bytes()
     except OSError as exc:
         raise InputError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
-    if b"\x00" in raw[:4096]:
-        raise InputError(f"{p}: not a text file ({what} must be a CSV text file)")
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputError(f"{p}: not UTF-8 text ({what} must be a UTF-8 CSV file)") from None
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    text = _decode(raw, p, what)
+    text = text.replace("\r\n", "\n").replace("\r", "\n")
+    lines = [ln for ln in text.split("\n") if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
         raise InputError(f"{p}: the file is empty ({what} needs a header line and data rows)")
-    sep = _sniff_delimiter(lines[0])
-    try:
-        df = pd.read_csv(io.StringIO(text), sep=sep, comment="#", skipinitialspace=True,
-                         dtype=str, keep_default_na=False, quoting=csv.QUOTE_MINIMAL)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, csv.Error, ValueError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise InputError(f"{p}: not a readable CSV file ({first})") from None
-    df.columns = [str(c).strip() for c in df.columns]
-    dup = sorted({c for c in df.columns if list(df.columns).count(c) > 1})
+    header = lines[0].split("#", 1)[0]
+    sep = _header_delimiter(header, p)
+    names = _header_names(header, sep)
+    counts = Counter(names)
+    dup = sorted(c for c, k in counts.items() if k > 1 and c)
     if dup:
-        raise InputError(f"{p}: column(s) {', '.join(dup)} appear more than once; keep one of each")
+        raise InputError(f"{p}: column(s) {', '.join(dup[:5])} appear more than once; keep one of each")
+    try:
+        # the data is anybody's file: whatever pandas cannot parse is the file's problem, said in one line
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            df = pd.read_csv(io.StringIO(text), sep=sep, comment="#", skipinitialspace=True, dtype=str,
+                             keep_default_na=False, quoting=csv.QUOTE_MINIMAL, index_col=False,
+                             engine="c" if sep != _WS else "python")
+    except Exception as exc:  # noqa: BLE001  (pandas' parser errors have no common base class)
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        shown = _show_delim(" " if sep == _WS else sep)
+        raise InputError(f"{p}: not a readable CSV file with {shown} delimiters ({first})") from None
+    df.columns = [str(c).strip() for c in df.columns]
     if len(df) == 0:
         raise InputError(f"{p}: no data rows after the header ({what} needs samples)")
-    return df
+    return df, (" " if sep == _WS else sep)
 
 
-def _numeric(df: pd.DataFrame, name: str, where: str) -> np.ndarray:
+def read_table(path: str | Path, what: str) -> pd.DataFrame:
+    """Read a CSV file (comma, semicolon, tab, bar or space separated; UTF-8, or UTF-16 with a BOM)
+    as strings.
+
+    Raises :class:`InputError` when ``path`` is missing, a folder, not a regular file, empty,
+    binary, not UTF-8, mixes delimiters in its header or is not CSV.
+    """
+    return _read_table(path, what)[0]
+
+
+_NA_TEXT = ("nan", "+nan", "-nan", "inf", "+inf", "-inf", "infinity", "+infinity", "-infinity")
+_DECIMAL_COMMA = re.compile(r"^[-+]?\d*,\d+([eE][-+]?\d+)?$")
+
+
+def _not_a_number(where: str, name: str, row: int, text: str, sep: str | None) -> InputError:
+    hint = ""
+    if text == "":
+        hint = " (an empty field: fill it, or drop the row)"
+    elif _DECIMAL_COMMA.match(text) and sep != ",":
+        hint = " (a decimal comma: write numbers with a decimal point, 0.5 not 0,5)"
+    else:
+        others = [d for d in (*_DELIMITERS, " ") if d in text and d != sep]
+        if others and sep is not None:
+            hint = (f" (it holds {', '.join(map(_show_delim, others))} while the header is separated by "
+                    f"{_show_delim(sep)}: the file mixes delimiters; use one)")
+    shown = text if len(text) <= 40 else text[:37] + "..."
+    return InputError(f"{where}: column {name} row {row + 1}: {shown!r} is not a number{hint}")
+
+
+def _numeric(df: pd.DataFrame, name: str, where: str, sep: str | None = None) -> np.ndarray:
     col = df[name]
-    if col.dtype == object or pd.api.types.is_string_dtype(col):
+    if isinstance(col, pd.DataFrame):
+        raise InputError(f"{where}: column {name} appears more than once; keep one")
+    dtype = col.dtype
+    if pd.api.types.is_bool_dtype(dtype):
+        raise InputError(f"{where}: column {name} holds True/False values, not numbers")
+    if pd.api.types.is_complex_dtype(dtype):
+        raise InputError(f"{where}: column {name} holds complex numbers; give real values")
+    if pd.api.types.is_datetime64_any_dtype(dtype) or pd.api.types.is_timedelta64_dtype(dtype):
+        raise InputError(f"{where}: column {name} holds dates or durations; give plain numbers (t in seconds)")
+    if pd.api.types.is_numeric_dtype(dtype):
+        vals = col.to_numpy(dtype=float, na_value=np.nan)
+    else:
         text = col.astype(str).str.strip()
-        vals = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
-        bad = np.isnan(vals) & ~text.str.lower().isin(["nan"]).to_numpy()
+        vals = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+        bad = np.isnan(vals) & ~text.str.lower().isin(_NA_TEXT).to_numpy()
         if bad.any():
             i = int(np.argmax(bad))
-            raise InputError(f"{where}: column {name} row {i + 1}: {text.iloc[i]!r} is not a number")
-    else:
-        try:
-            vals = col.to_numpy(dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"{where}: column {name} is not numeric") from None
+            raise _not_a_number(where, name, i, str(text.iloc[i]), sep)
     bad = ~np.isfinite(vals)
     if bad.any():
         i = int(np.argmax(bad))
@@ -280,52 +380,89 @@ def _numeric(df: pd.DataFrame, name: str, where: str) -> np.ndarray:
     return vals
 
 
+def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *, where: str,
+                   error: type[MicrogripError] = InputError, fix_n: str = "", fix_rate: str | None = None) -> None:
+    """The one check of a record's sampling: at least :data:`MIN_SAMPLES` samples, a rate that
+    resolves the jaws (:func:`min_rate`) and at most :data:`MAX_RATE`.
+
+    ``fix_n`` and ``fix_rate`` end the messages (what to change); without ``fix_rate`` a rate
+    that is too low suggests the time unit (milliseconds are the usual mistake).
+    """
+    g = gripper if gripper is not None else GripperParams()
+    if n < MIN_SAMPLES:
+        raise error(f"{where}: {n} sample(s); a record needs at least {MIN_SAMPLES}{fix_n}")
+    need = min_rate(g)
+    if not rate >= need:
+        hint = fix_rate
+        if hint is None:
+            hint = ""
+            for factor, unit in ((1e3, "milliseconds"), (1e6, "microseconds")):
+                if rate * factor >= need:
+                    hint = f"; if t is in {unit}, divide it by {factor:.0e} (t must be in seconds)"
+                    break
+        raise error(f"{where}: the sample rate {rate:.4g} Hz (step {1 / rate:.4g} s) cannot resolve the jaws' "
+                    f"resonance at {need / 2:.4g} Hz: at least {need:.4g} Hz is needed{hint}")
+    if not rate <= MAX_RATE:
+        raise error(f"{where}: the sample rate {rate:.4g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
+                    f"Hz){fix_rate if fix_rate is not None else ': t must be in seconds'}")
+
+
 def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.ndarray, float]:
     n = len(t)
     if n < MIN_SAMPLES:
-        raise InputError(f"{where}: {n} sample(s); a record needs at least {MIN_SAMPLES}")
-    d = np.diff(t)
+        check_sampling(n, math.inf, gripper, where=where)
+    with np.errstate(all="ignore"):
+        d = np.diff(t)
+        span = float(t[-1] - t[0])
+    if not (np.isfinite(d).all() and math.isfinite(span)):
+        raise InputError(f"{where}: the time stamps are too large (|t| up to {float(np.max(np.abs(t))):.3g} s): "
+                         "t must be in seconds")
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s; sort by t and drop duplicate rows")
+    # fit the grid t0 + i dt on t scaled to [0, 1] (no overflow or underflow whatever the unit)
     i_idx = np.arange(n, dtype=float)
-    dt, t0 = np.polyfit(i_idx, t, 1)
-    dev = np.abs(t - (t0 + dt * i_idx))
+    u = (t - t[0]) / span
+    slope, icpt = np.polyfit(i_idx, u, 1)
+    dev = np.abs(u - (icpt + slope * i_idx))
     worst = int(np.argmax(dev))
-    if dev[worst] > TIME_JITTER * dt:
+    dt = slope * span
+    if dev[worst] > TIME_JITTER * slope:
         raise InputError(
             f"{where}: the time axis is not uniformly sampled: t = {t[worst]:.9g} s at row {worst + 1} lies "
-            f"{dev[worst] / dt:.2g} steps off the grid of step {dt:.6g} s (a gap or a jitter above "
+            f"{dev[worst] / slope:.2g} steps off the grid of step {dt:.6g} s (a gap or a jitter above "
             f"{TIME_JITTER:g} step); resample onto a uniform grid first")
-    rate = 1.0 / dt
-    need = min_rate(gripper)
-    if rate < need:
-        hint = ""
-        for factor, unit in ((1e3, "milliseconds"), (1e6, "microseconds")):
-            if rate * factor >= need:
-                hint = f"; if t is in {unit}, divide it by {factor:.0e} (t must be in seconds)"
-                break
-        raise InputError(
-            f"{where}: the sample rate {rate:.4g} Hz (step {dt:.4g} s) cannot resolve the jaws' resonance "
-            f"at {need / 2:.0f} Hz: at least {need:.0f} Hz is needed{hint}")
-    return t0 + dt * i_idx, float(dt)
+    with np.errstate(all="ignore"):
+        rate = 1.0 / dt
+    check_sampling(n, rate, gripper, where=where)
+    grid = t[0] + span * (icpt + slope * i_idx)
+    return grid, float(dt)
 
 
-def _check_magnitudes(theta: np.ndarray, tau: np.ndarray, where: str, gripper: GripperParams) -> None:
-    th_max, tau_max = angle_limit(gripper), torque_limit(gripper)
-    for j, name in enumerate(("theta2", "theta4")):
-        peak = float(np.max(np.abs(theta[:, j])))
-        if peak > th_max:
-            raise InputError(
-                f"{where}: {name} reaches {peak:.3g}, beyond what the jaws can move (|theta| <= {th_max:.3g} rad; "
-                f"the jaws meet near {th_max / 2:.2g} rad each): angles must be in rad, not degrees or microradians")
-    for j, name in enumerate(("tau2", "tau4")):
-        peak = float(np.max(np.abs(tau[:, j])))
-        if peak > tau_max:
-            raise InputError(
-                f"{where}: {name} reaches {peak:.3g}, far beyond what the comb drives deliver (~1e-9 N m; "
-                f"{tau_max:.2g} N m would bend a free jaw by 1 rad): torques must be in N m")
+def check_signals(theta: np.ndarray | None, tau: np.ndarray | None, gripper: GripperParams | None = None, *,
+                  where: str, error: type[MicrogripError] = InputError, advice: str | None = None) -> None:
+    """The one check of magnitudes: angles within :func:`angle_limit`, torques within
+    :func:`torque_limit` (``theta``, ``tau``: (n, 2) arrays, either may be None).
+
+    ``advice`` ends the message (default: the unit each must be in).
+    """
+    g = gripper if gripper is not None else GripperParams()
+    th_max, tau_max = angle_limit(g), torque_limit(g)
+    if theta is not None:
+        for j, name in enumerate(("theta2", "theta4")):
+            peak = float(np.max(np.abs(theta[:, j]))) if len(theta) else 0.0
+            if peak > th_max:
+                tail = advice if advice is not None else ": angles must be in rad, not degrees or microradians"
+                raise error(f"{where}: {name} reaches {peak:.3g}, beyond what the jaws can move (|theta| <= "
+                            f"{th_max:.3g} rad; the jaws meet near {th_max / 2:.2g} rad each){tail}")
+    if tau is not None:
+        for j, name in enumerate(("tau2", "tau4")):
+            peak = float(np.max(np.abs(tau[:, j]))) if len(tau) else 0.0
+            if peak > tau_max:
+                tail = advice if advice is not None else ": torques must be in N m"
+                raise error(f"{where}: {name} reaches {peak:.3g}, far beyond what the comb drives deliver (~1e-9 N m; "
+                            f"{tau_max:.2g} N m would bend a free jaw by 1 rad){tail}")
 
 
 def record_from_frame(data: pd.DataFrame, *, gripper: GripperParams | None = None,
@@ -349,33 +486,46 @@ def record_from_frame(data: pd.DataFrame, *, gripper: GripperParams | None = Non
     InputError
         Missing or non-numeric columns, NaN/inf, a bad time axis, implausible magnitudes.
     """
+    return _record(data, gripper, source, None)
+
+
+def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -> Record:
     g = gripper if gripper is not None else GripperParams()
     if not isinstance(data, pd.DataFrame):
         raise InputError(f"a record must be a pandas DataFrame with columns {', '.join(MEASURED_COLUMNS)}, "
                          f"got {type(data).__name__}")
-    cols = [str(c) for c in data.columns]
+    cols = [c.strip() if isinstance(c, str) else str(c) for c in data.columns]
+    dup = sorted(c for c, k in Counter(cols).items() if k > 1)
+    if dup:
+        raise InputError(f"{source}: column(s) {', '.join(dup[:5])} appear more than once; keep one of each")
+    frame = data if cols == list(data.columns) else data.set_axis(cols, axis=1)
     missing = [c for c in MEASURED_COLUMNS if c not in cols]
     if missing:
         stripped = {c.strip().lower(): c for c in cols}
         near = [stripped[m] for m in missing if m in stripped]
         hint = f" (found {', '.join(map(repr, near))}: check spelling and spaces)" if near else ""
+        shown = ", ".join(c if len(c) <= 30 else c[:27] + "..." for c in cols[:12])
         raise InputError(f"{source}: missing column(s) {', '.join(missing)}; a measurement record needs "
                          f"{', '.join(MEASURED_COLUMNS)} (s, rad, rad, N m, N m){hint}; it has "
-                         f"{', '.join(cols[:12])}{' ...' if len(cols) > 12 else ''}")
-    vals = {c: _numeric(data, c, source) for c in MEASURED_COLUMNS}
+                         f"{shown}{' ...' if len(cols) > 12 else ''}")
+    vals = {c: _numeric(frame, c, source, sep) for c in MEASURED_COLUMNS}
     t, dt = _time_axis(vals["t"], source, g)
     theta = np.column_stack([vals["theta2"], vals["theta4"]])
     tau = np.column_stack([vals["tau2"], vals["tau4"]])
-    _check_magnitudes(theta, tau, source, g)
+    check_signals(theta, tau, g, where=source)
     rates = accelerations = None
     if all(c in cols for c in DERIVATIVE_COLUMNS):
-        d = {c: _numeric(data, c, source) for c in DERIVATIVE_COLUMNS}
+        d = {c: _numeric(frame, c, source, sep) for c in DERIVATIVE_COLUMNS}
         rates = np.column_stack([d["theta2_dot"], d["theta4_dot"]])
         accelerations = np.column_stack([d["theta2_ddot"], d["theta4_ddot"]])
     truth = {}
     for c in cols:
-        if c.endswith(TRUTH_SUFFIX) and len(c) > len(TRUTH_SUFFIX):
-            col = pd.to_numeric(data[c], errors="coerce").to_numpy(dtype=float)
+        if c.endswith(TRUTH_SUFFIX) and len(c) > len(TRUTH_SUFFIX) and c not in MEASURED_COLUMNS:
+            # truth is never estimated from: a column that is not all finite numbers is left out
+            try:
+                col = _numeric(frame, c, source, sep)
+            except InputError:
+                continue
             truth[c[: -len(TRUTH_SUFFIX)]] = col
     attrs = dict(data.attrs) if isinstance(data.attrs, dict) else {}
     return Record(t, theta, tau, dt, rates, accelerations, truth, source, attrs)
@@ -383,20 +533,20 @@ def record_from_frame(data: pd.DataFrame, *, gripper: GripperParams | None = Non
 
 def read_record(path: str | Path, *, gripper: GripperParams | None = None) -> Record:
     """Read and validate a measurement CSV file (see :func:`record_from_frame`)."""
-    df = read_table(path, "a measurement record")
-    return record_from_frame(df, gripper=gripper, source=str(path))
+    df, sep = _read_table(path, "a measurement record")
+    return _record(df, gripper, str(path), sep)
 
 
 def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> TorqueRecord:
     """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
     g = gripper if gripper is not None else GripperParams()
     where = str(path)
-    df = read_table(path, "a torque file")
+    df, sep = _read_table(path, "a torque file")
     missing = [c for c in ("t", "tau2", "tau4") if c not in df.columns]
     if missing:
         raise InputError(f"{where}: missing column(s) {', '.join(missing)}; a torque file needs t, tau2, tau4 "
                          f"(s, N m, N m); it has {', '.join(map(str, df.columns[:12]))}")
-    t, tau2, tau4 = (_numeric(df, c, where) for c in ("t", "tau2", "tau4"))
+    t, tau2, tau4 = (_numeric(df, c, where, sep) for c in ("t", "tau2", "tau4"))
     if len(t) < 2:
         raise InputError(f"{where}: a torque file needs at least 2 samples, got {len(t)}")
     d = np.diff(t)
@@ -405,62 +555,139 @@ def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> T
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s")
     tau = np.column_stack([tau2, tau4])
-    limit = torque_limit(g)
-    peak = float(np.max(np.abs(tau)))
-    if peak > limit:
-        raise InputError(f"{where}: a torque reaches {peak:.3g}, far beyond what the comb drives deliver "
-                         f"(~1e-9 N m; {limit:.2g} N m bends a free jaw by 1 rad): torques must be in N m")
+    check_signals(None, tau, g, where=where)
     return TorqueRecord(t, tau, where)
 
 
 # ------------------------------------------------------------------------------------ writing
+def _resolve(p: Path) -> Path:
+    try:
+        return p.resolve()
+    except (OSError, RuntimeError, ValueError):  # a symlink loop, an unreadable folder
+        return Path(os.path.abspath(p))
+
+
 def _same_file(a: Path, b: Path) -> bool:
     try:
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    except OSError:
-        return False
+        if a.exists() and b.exists() and os.path.samefile(a, b):
+            return True
+    except (OSError, ValueError):
+        pass
+    return _resolve(a) == _resolve(b)
+
+
+def _folder_problem(folder: Path) -> str | None:
+    """Why nothing can be written in ``folder`` (which should exist), or None."""
+    for anc in [folder, *folder.parents]:
+        try:
+            st = anc.stat()
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        except (OSError, ValueError) as exc:
+            return f"{anc} cannot be used ({getattr(exc, 'strerror', None) or exc})"
+        if not stat.S_ISDIR(st.st_mode):
+            return f"{anc} is a file, not a folder"
+        break
+    return None
 
 
 def check_output(path: str | Path, inputs: Iterable[str | Path] = (), what: str = "output file") -> Path:
     """``path`` as a Path if an output may be written there, else one :class:`SettingError` line:
-    it is one of ``inputs``, a folder, under a regular file, in a missing or unwritable folder."""
+    it is one of ``inputs`` (under any spelling, or through a link), a folder, not a regular file
+    (a device, a pipe), under a regular file, in a missing or unwritable folder."""
     path = Path(path)
     if str(path) == "" or path.name in ("", ".", ".."):
         raise SettingError(f"{what} {str(path)!r} is not a file name")
     for inp in inputs:
-        if inp is not None and (_same_file(path, Path(inp)) or path.resolve() == Path(inp).resolve()):
+        if inp is not None and _same_file(path, Path(inp)):
             raise SettingError(f"{what} {path} is also an input: choose another file name "
                                "(inputs are never overwritten)")
-    if path.is_dir():
+    try:
+        st = path.stat()
+    except (OSError, ValueError):
+        st = None
+    if st is not None and stat.S_ISDIR(st.st_mode):
         raise SettingError(f"{what} {path} is a folder: give a file name, e.g. {path / 'out.csv'}")
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise SettingError(f"{what} {path} exists and is not a regular file (a device, pipe or socket): "
+                           "give a file name")
     parent = path.parent if str(path.parent) else Path(".")
-    for anc in [parent, *parent.parents]:
-        if anc.exists() and not anc.is_dir():
-            raise SettingError(f"{what} {path}: {anc} is a file, not a folder")
-        if anc.exists():
-            break
-    if not parent.exists():
+    problem = _folder_problem(parent)
+    if problem:
+        raise SettingError(f"{what} {path}: {problem}")
+    if not parent.is_dir():
         raise SettingError(f"{what} {path}: the folder {parent} does not exist (create it first)")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise SettingError(f"{what} {path}: the folder {parent} is not writable")
     return path
 
 
-def _atomic(path: Path, write, what: str, binary: bool = False) -> None:
-    parent = path.parent if str(path.parent) else Path(".")
+def _tmp_prefix(path: Path) -> str:
+    return f".{path.name[:60]}."  # a temporary name stays within the file system's name limit
+
+
+def _reason(exc: OSError) -> str:
+    return exc.strerror or str(exc)
+
+
+def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[str | Path] = (),
+              what: str = "output file") -> list[Path]:
+    """Write several outputs all or nothing: each ``(obj, path)`` (a DataFrame as CSV, anything
+    else as JSON) goes to a temporary file in its folder; only when all are complete are they
+    renamed into place. Any failure (a check of :func:`check_output`, a full disk, a read-only file
+    system, a permission refused at write time) is one :class:`SettingError` line and leaves no
+    new file behind.
+    """
+    inputs = [i for i in inputs if i is not None]
+    paths = [check_output(Path(path), inputs, what) for _, path in outputs]
+    for i, a in enumerate(paths):
+        for b in paths[:i]:
+            if _same_file(a, b):
+                raise SettingError(f"{what} {a} would be written twice (two outputs share the name): choose "
+                                   "another file name")
+    staged: list[tuple[str, Path]] = []
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent)
-    except OSError as exc:
-        raise SettingError(f"{what} {path}: cannot write in {parent} ({exc.strerror or exc})") from None
-    try:
-        with os.fdopen(fd, "wb" if binary else "w", newline="" if not binary else None) as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except OSError as exc:
-        raise SettingError(f"{what} {path}: cannot write ({exc.strerror or exc})") from None
+        for (obj, _), path in zip(outputs, paths, strict=True):
+            parent = path.parent if str(path.parent) else Path(".")
+            try:
+                fd, tmp = tempfile.mkstemp(prefix=_tmp_prefix(path), suffix=".tmp", dir=parent)
+            except OSError as exc:
+                raise SettingError(f"{what} {path}: cannot write in {parent} ({_reason(exc)})") from None
+            staged.append((tmp, path))
+            try:
+                with os.fdopen(fd, "w", newline="", encoding="utf-8") as fh:
+                    if isinstance(obj, pd.DataFrame):
+                        obj.to_csv(fh, index=False, float_format="%.17g")
+                    else:
+                        fh.write(json.dumps(_jsonable(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")
+            except OSError as exc:
+                raise SettingError(f"{what} {path}: cannot write ({_reason(exc)})") from None
+        placed: list[Path] = []
+        try:
+            for tmp, path in staged:
+                existed = path.exists()
+                os.replace(tmp, path)
+                if not existed:
+                    placed.append(path)
+        except OSError as exc:
+            for q in placed:  # all or nothing: the outputs already renamed go again
+                with _suppress_os():
+                    q.unlink()
+            raise SettingError(f"{what} {path}: cannot write ({_reason(exc)})") from None
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        for tmp, _ in staged:
+            with _suppress_os():
+                if os.path.lexists(tmp):
+                    os.unlink(tmp)
+    return paths
+
+
+@contextmanager
+def _suppress_os():
+    try:
+        yield
+    except OSError:
+        pass
 
 
 def write_csv(table: pd.DataFrame, path: str | Path, *, inputs: Iterable[str | Path] = (),
@@ -471,17 +698,16 @@ def write_csv(table: pd.DataFrame, path: str | Path, *, inputs: Iterable[str | P
     writable, or onto a folder; raises :class:`SettingError` with one line saying which.
     Floats are written with 17 significant digits (they round-trip exactly).
     """
-    p = check_output(Path(path), inputs, what)
-    _atomic(p, lambda fh: table.to_csv(fh, index=False, float_format="%.17g"), what)
-    return p
+    if not isinstance(table, pd.DataFrame):
+        raise SettingError(f"write_csv needs a pandas DataFrame, got {type(table).__name__}")
+    return write_all([(table, path)], inputs=inputs, what=what)[0]
 
 
 def write_json(obj, path: str | Path, *, inputs: Iterable[str | Path] = (), what: str = "output file") -> Path:
     """Write ``obj`` as indented JSON to ``path`` atomically (see :func:`write_csv`)."""
-    p = check_output(Path(path), inputs, what)
-    text = json.dumps(_jsonable(obj), indent=2, sort_keys=False, allow_nan=False)
-    _atomic(p, lambda fh: fh.write(text + "\n"), what)
-    return p
+    if isinstance(obj, pd.DataFrame):
+        obj = obj.to_dict(orient="list")
+    return write_all([(obj, path)], inputs=inputs, what=what)[0]
 
 
 def _jsonable(v):
@@ -499,18 +725,70 @@ def _jsonable(v):
     return str(v)
 
 
+def check_folder(path: str | Path, *, what: str = "output folder", inputs: Iterable[str | Path] = ()) -> Path:
+    """``path`` as a Path if it is, or can be created as, a folder for outputs; else one
+    :class:`SettingError` line (it or a parent is a file, it is an input, its nearest existing
+    parent is not writable). Nothing is created."""
+    p = Path(path)
+    if str(p) == "":
+        raise SettingError(f"{what} '' is not a folder name")
+    for inp in inputs:
+        if inp is not None and _same_file(p, Path(inp)):
+            raise SettingError(f"{what} {p} is also an input: choose another folder")
+    problem = _folder_problem(p)
+    if problem:
+        raise SettingError(f"{what} {p}: {problem}")
+    anchor = next((a for a in [p, *p.parents] if a.is_dir()), Path("."))
+    if not os.access(anchor, os.W_OK | os.X_OK):
+        raise SettingError(f"{what} {p}: {anchor} is not writable")
+    return p
+
+
 def output_folder(path: str | Path, *, what: str = "output folder") -> Path:
     """Create ``path`` (and its parents) as a folder for outputs; one line if it is a file or unwritable."""
-    p = Path(path)
-    for anc in [p, *p.parents]:
-        if anc.exists() and not anc.is_dir():
-            raise SettingError(f"{what} {p}: {anc} is a file, not a folder")
-        if anc.exists():
-            break
+    p = check_folder(path, what=what)
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise SettingError(f"{what} {p}: cannot create it ({exc.strerror or exc})") from None
+        raise SettingError(f"{what} {p}: cannot create it ({_reason(exc)})") from None
     if not os.access(p, os.W_OK | os.X_OK):
         raise SettingError(f"{what} {p} is not writable")
     return p
+
+
+@contextmanager
+def staged_folder(path: str | Path, *, what: str = "output folder",
+                  inputs: Iterable[str | Path] = ()) -> Iterator[Path]:
+    """A temporary folder to write outputs into; when the block ends without an error, its files are
+    moved into ``path`` (created then), so a failure leaves neither ``path`` nor any output.
+
+    Raises :class:`SettingError` (one line) when ``path`` cannot be a folder or cannot be written.
+    """
+    p = check_folder(path, what=what, inputs=inputs)
+    anchor = next((a for a in [p, *p.parents] if a.is_dir()), Path("."))
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=_tmp_prefix(p if p.name else Path("out")), suffix=".tmp", dir=anchor))
+    except OSError as exc:
+        raise SettingError(f"{what} {p}: cannot write in {anchor} ({_reason(exc)})") from None
+    try:
+        yield stage
+        created = [a for a in [p, *p.parents] if not a.exists()]
+        placed: list[Path] = []
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+            for f in sorted(stage.iterdir()):
+                target = p / f.name
+                existed = target.exists()
+                os.replace(f, target)
+                if not existed:
+                    placed.append(target)
+        except OSError as exc:
+            for q in placed:
+                with _suppress_os():
+                    shutil.rmtree(q) if q.is_dir() else q.unlink()
+            for a in created:  # innermost first
+                with _suppress_os():
+                    a.rmdir()
+            raise SettingError(f"{what} {p}: cannot write ({_reason(exc)})") from None
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
