@@ -13,10 +13,13 @@ import numpy as np
 import pandas as pd
 
 from .params import ParameterError
+from .validation import integer, number, show
 
-__all__ = ["ChannelNoise", "Noise", "apply_noise", "MEASURED_CHANNELS"]
+__all__ = ["ChannelNoise", "Noise", "apply_noise", "MEASURED_CHANNELS", "MIN_SNR_DB"]
 
 MEASURED_CHANNELS = ("theta2", "theta4", "tau2", "tau4")
+#: Lowest SNR accepted, dB (noise 100 times the signal's RMS).
+MIN_SNR_DB = -40.0
 
 
 @dataclass(frozen=True)
@@ -29,14 +32,15 @@ class ChannelNoise:
     def __post_init__(self) -> None:
         if (self.snr_db is None) == (self.sigma is None):
             raise ParameterError("ChannelNoise needs exactly one of snr_db (dB) or sigma (SI units)")
-        if self.snr_db is not None:
-            if isinstance(self.snr_db, bool) or not isinstance(self.snr_db, (int, float)) or math.isnan(self.snr_db):
-                raise ParameterError(f"ChannelNoise.snr_db must be a number of dB (inf for none), got {self.snr_db!r}")
-            if self.snr_db == -math.inf or self.snr_db < -40.0:
-                raise ParameterError(f"ChannelNoise.snr_db must be >= -40 dB (noise 100 times the signal) or inf "
-                                     f"for none, got {self.snr_db!r}")
-        if self.sigma is not None and (not math.isfinite(self.sigma) or self.sigma < 0):
-            raise ParameterError(f"ChannelNoise.sigma must be finite and >= 0, got {self.sigma!r}")
+        if self.snr_db is not None and not (isinstance(self.snr_db, (int, float)) and self.snr_db == math.inf):
+            try:
+                v = number("ChannelNoise.snr_db", self.snr_db, lo=MIN_SNR_DB, unit="dB")
+            except ParameterError as exc:
+                raise ParameterError(f"{exc} (inf for no noise; {MIN_SNR_DB:g} dB is noise 100 times the "
+                                     "signal)") from None
+            object.__setattr__(self, "snr_db", v)
+        if self.sigma is not None:
+            object.__setattr__(self, "sigma", number("ChannelNoise.sigma", self.sigma, nonneg=True, unit="(SI units)"))
 
     def std(self, x: np.ndarray) -> float:
         """Standard deviation for the clean signal ``x``."""
@@ -64,9 +68,10 @@ class Noise:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name != "seed" and v is not None and not isinstance(v, ChannelNoise):
-                raise ParameterError(f"Noise.{f.name} must be a ChannelNoise or None, got {v!r}")
-        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise ParameterError(f"Noise.seed must be a non-negative integer, got {self.seed!r}")
+                raise ParameterError(f"Noise.{f.name} must be a ChannelNoise or None, got {show(v)}")
+        if isinstance(self.seed, float):
+            raise ParameterError(f"Noise.seed must be a non-negative integer, got {show(self.seed)}")
+        object.__setattr__(self, "seed", integer("Noise.seed", self.seed, lo=0))
 
     @classmethod
     def angles(cls, snr_db: float, seed: int = 0) -> Noise:

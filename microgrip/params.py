@@ -8,13 +8,14 @@ are produced only at the boundary (:meth:`Tissue.as_params`).
 from __future__ import annotations
 
 import math
+import stat
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, SettingError
-from .validation import number
+from .validation import number, show
 
 try:  # Python >= 3.11
     import tomllib
@@ -27,7 +28,10 @@ __all__ = [
     "TissueSchedule",
     "PAPER_CASES",
     "paper_case",
+    "MAX_C",
+    "MAX_K",
     "load_toml",
+    "read_toml",
     "ParameterError",
 ]
 
@@ -117,6 +121,11 @@ class GripperParams:
         return GripperParams(**values)
 
 
+#: Plausibility limits of a sample between micro-jaws: damping, N s/m, and stiffness, N/m.
+MAX_C = 1.0
+MAX_K = 1e3
+
+
 @dataclass(frozen=True)
 class Tissue:
     """Kelvin-Voigt sample between the contact points.
@@ -136,8 +145,8 @@ class Tissue:
         # beyond these the sample is no longer soft tissue between micro-jaws (and the jaw
         # dynamics become arbitrarily stiff): c 1 N s/m is 1e12 times the hinge damping's
         # linear equivalent, k 1e3 N/m is 3e6 times the hinge stiffness's
-        _check_positive("Tissue", "c", self.c, hi=1.0)
-        _check_positive("Tissue", "k", self.k, hi=1e3)
+        number("Tissue.c", self.c, positive=True, hi=MAX_C, unit="N s/m")
+        number("Tissue.k", self.k, positive=True, hi=MAX_K, unit="N/m")
 
     def as_params(self) -> dict[str, float]:
         """python-control ``params`` for the gripper system."""
@@ -200,22 +209,50 @@ def paper_case(n: int | str) -> Tissue:
         raise SettingError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
 
 
+def read_toml(path: str | Path, what: str = "a TOML file") -> dict:
+    """The table of the TOML file ``path``: the one reader of TOML files (gripper files, grid files).
+
+    UTF-8 (a BOM is accepted). Each failure is one :class:`InputError` line: missing, a folder, not a
+    regular file, unreadable, not UTF-8 (with the offending byte's line), not TOML (with tomllib's
+    position).
+    """
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such file ({what})") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{p}: cannot read {what} ({getattr(exc, 'strerror', None) or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{p} is a folder, not {what}: give the TOML file's path")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p} is not a regular file (a device, pipe or socket); {what} must be a TOML file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise InputError(f"{p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); {what} must be "
+                         "UTF-8") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "TOMLDecodeError"
+        raise InputError(f"{p}: not valid TOML ({first})") from None
+
+
 def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     """Read ``[gripper]`` and optional ``[tissue]`` tables from a TOML file.
 
-    Missing gripper fields take the paper's values; unknown keys are an error (no silent typos).
+    Missing gripper fields take the paper's values; unknown keys are an error (no silent typos);
+    every value goes through the dataclasses' checks (numbers, ranges, the tissue's plausibility
+    limits), each failure one :class:`InputError` line naming the file and the table.
     """
     path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path} is a folder, not a TOML file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read it ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    data = read_toml(path, "a gripper file")
     unknown = set(data) - {"gripper", "tissue"}
     if unknown:
         raise InputError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [gripper] and [tissue]")
@@ -223,7 +260,7 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     def build(cls, key: str):
         table = data.get(key, {})
         if not isinstance(table, dict):
-            raise InputError(f"{path}: {key} must be a table ([{key}] with name = value lines), got {table!r}")
+            raise InputError(f"{path}: {key} must be a table ([{key}] with name = value lines), got {show(table)}")
         names = [f.name for f in fields(cls) if f.init]
         bad = sorted(set(table) - set(names))
         if bad:
