@@ -28,6 +28,7 @@ from tqdm.auto import tqdm
 
 from .controller import OpenLoop, SafeGrip, closed_loop, grip_status, safe_grip_core
 from .dynamics import accelerations_core
+from .errors import SolverError
 from .measure import Noise, apply_noise
 from .params import GripperParams, ParameterError, Tissue, TissueSchedule
 
@@ -47,6 +48,8 @@ SENSOR_DERIVATIVE_COLUMNS = ("theta2_dot", "theta4_dot", "theta2_ddot", "theta4_
 STATE_SCALE = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])
 N_STATES = len(STATE_SCALE)
 _RESTART_EVERY = 1.0  # s
+_SOLVER_HINT = ("; the inputs are finite but the dynamics are too stiff or blow up: check the tissue (c, k), the "
+                "gripper constants and the torques (N m, ~1e-9)")
 #: Default relative tolerance per engine, each within ~5e-8 of a rtol-1e-12 reference on the paper
 #: cases (benchmarks/bench_simulation.py). Radau through python-control costs ~30 s per simulated
 #: second at 1e-7 already. LSODA at 1e-8 would be ~25 % cheaper on the stiff case 2, but misses the
@@ -89,9 +92,9 @@ def _integrate_fast(seg_times, x0, gp, tis, mode, cp, spec_a, spec_b, rtol):
                                      Dfun=_compiled.packed_jac,
                                      rtol=rtol, atol=rtol * STATE_SCALE, mxstep=1_000_000,
                                      full_output=True)
-    if info["message"] != "Integration successful.":
-        raise RuntimeError(f"fast engine: LSODA failed between t = {seg_times[0]:g} and {seg_times[-1]:g} s: "
-                           f"{info['message']}")
+    if info["message"] != "Integration successful." or not np.isfinite(y).all():
+        raise SolverError(f"simulate: the fast engine's LSODA failed between t = {seg_times[0]:g} and "
+                          f"{seg_times[-1]:g} s ({info['message'].rstrip('.')}){_SOLVER_HINT}")
     return y
 
 
@@ -100,8 +103,15 @@ def _integrate_control(seg_times, x0, sys, mode, tis, rtol):
 
     n_states = N_STATES if mode == 1 else 4
     kwargs = {"rtol": rtol, "atol": rtol * STATE_SCALE[:n_states]}
-    resp = ct.input_output_response(sys, seg_times, 0.0, x0[:n_states], params=tis.as_params(),
-                                    solve_ivp_method="Radau", solve_ivp_kwargs=kwargs)
+    try:
+        resp = ct.input_output_response(sys, seg_times, 0.0, x0[:n_states], params=tis.as_params(),
+                                        solve_ivp_method="Radau", solve_ivp_kwargs=kwargs)
+    except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, ValueError) and "inf" not in first.lower() and "nan" not in first.lower():
+            raise  # not Radau meeting inf/NaN states: a programming error
+        raise SolverError(f"simulate: the control engine's Radau failed between t = {seg_times[0]:g} and "
+                          f"{seg_times[-1]:g} s ({first}){_SOLVER_HINT}") from None
     states = np.asarray(resp.states).T
     if n_states == 4:
         states = np.column_stack([states, np.zeros((len(seg_times), N_STATES - 4))])
@@ -194,7 +204,7 @@ def simulate(tissue: Tissue | TissueSchedule, controller: SafeGrip | OpenLoop | 
         bar.update(b - a)
     bar.close()
     if not np.isfinite(states).all():
-        raise RuntimeError("simulation produced non-finite states: check the parameters")
+        raise SolverError(f"simulate: the simulation produced non-finite states{_SOLVER_HINT}")
     return _table(t, states, ctrl, g, schedule, mode, sig_a, sig_b, engine, noise, bool(rate_sensor))
 
 
