@@ -10,8 +10,13 @@ benchmarks).
 
 from __future__ import annotations
 
+import logging
+import os
+import signal
 import sys
+import threading
 import warnings
+from contextlib import contextmanager
 
 from ..errors import MicrogripError
 from . import estimate, reproduce, simulate
@@ -31,23 +36,66 @@ def _parser() -> Parser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Run the command line; returns the exit code (0, 2 or 3; 130 when interrupted)."""
-    argv = sys.argv[1:] if argv is None else list(argv)
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that every temporary output is removed on the way out."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+@contextmanager
+def _quiet_libraries():
+    """Numerical warnings and log records of the libraries underneath are not the user's business:
+    a result is either reported (with its verdict) or refused with one line. This holds in this
+    process (warnings filters, a handler that swallows unhandled log records) and in the worker
+    processes it starts (joblib/loky, Dask: they inherit ``PYTHONWARNINGS``)."""
+    saved_env = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = "ignore"
+    null = logging.NullHandler()
+    root = logging.getLogger()
+    root.addHandler(null)
+    term = None
+    if threading.current_thread() is threading.main_thread():
+        try:
+            term = signal.signal(signal.SIGTERM, _on_sigterm)
+        except (ValueError, OSError):  # not allowed here (an embedding interpreter)
+            term = None
     try:
         with warnings.catch_warnings():
-            # numerical warnings of the libraries underneath are not the user's business: a
-            # result is either reported (with its verdict) or refused with one line
             warnings.simplefilter("ignore")
+            yield
+    finally:
+        if term is not None:
+            signal.signal(signal.SIGTERM, term)
+        root.removeHandler(null)
+        if saved_env is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = saved_env
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the command line; returns the exit code (0, 2 or 3; 130 when interrupted, 143 when
+    terminated)."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        with _quiet_libraries():
             if argv and argv[0] == "bench":
                 from benchmarks.harness import bench_command
 
                 return bench_command(argv[1:])
-            args = _parser().parse_args(argv)
+            try:
+                args = _parser().parse_args(argv)
+            except SystemExit as exc:  # --help, --version: argparse printed it
+                return exc.code if isinstance(exc.code, int) else 0
             return args.func(args)
     except MicrogripError as exc:
         print(f"microgrip: {exc}", file=sys.stderr)
         return exc.exit_code
+    except _Terminated:
+        print("microgrip: terminated; no output written", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("microgrip: interrupted; no output written", file=sys.stderr)
         return 130

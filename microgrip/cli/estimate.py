@@ -67,7 +67,7 @@ def run(args) -> int:
     from estimators.runner import run as run_estimator
 
     from ..params import GripperParams, load_toml
-    from ..records import check_output, read_record, write_csv, write_json
+    from ..records import check_output, read_record, write_all
 
     method = args.method or DEFAULT_METHOD
     estimators.get(method)  # an unknown method fails before any work
@@ -85,6 +85,9 @@ def run(args) -> int:
     if args.out:
         check_output(args.out, inputs, "--out")
         sidecar = Path(args.out).with_suffix(".json")
+        if sidecar.name == Path(args.out).name:
+            raise SettingError(f"--out {args.out}: the calibration goes to the .json file next to it; give --out a "
+                               "name ending in .csv")
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
@@ -101,13 +104,13 @@ def run(args) -> int:
                             "(try --method oe, or give the angle noise with --sigma-theta)")
     cols = ["t", *names, *(f"{p}_std" for p in names)]
     out = hist[cols]
-    if args.out:
-        write_csv(out, args.out, inputs=inputs, what="--out")
-        write_json({"record": str(args.data), "method": method, "settings": est.settings,
-                    "calibration": cal.to_dict(),
-                    "estimate": {p: float(v) for p, v in zip(names, values, strict=True)},
-                    "std": {p: float(s) for p, s in zip(names, stds, strict=True)}},
-                   sidecar, inputs=inputs, what="--out's sidecar")
+    if args.out:  # both or neither
+        write_all([(out, args.out),
+                   ({"record": str(args.data), "method": method, "settings": est.settings,
+                     "calibration": cal.to_dict(),
+                     "estimate": {p: float(v) for p, v in zip(names, values, strict=True)},
+                     "std": {p: float(s) for p, s in zip(names, stds, strict=True)}}, sidecar)],
+                  inputs=inputs, what="--out")
     if not args.quiet:
         s2, s4 = cal.sigma_theta
         print(f"calibration: angle noise {s2:.3g}, {s4:.3g} rad; torque hold {cal.hold}; {cal.rate:.6g} Hz")

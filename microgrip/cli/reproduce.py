@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 __all__ = ["add_parser", "run"]
 
 
@@ -21,15 +23,21 @@ def run(args) -> int:
     from benchmarks.reproduce import reproduce
 
     from ..errors import SettingError
-    from ..records import output_folder
+    from ..records import staged_folder
+    from ._common import progress
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     if not methods:
-        raise SettingError("--methods needs at least one estimator name")
+        raise SettingError(f"--methods needs at least one estimator name, got {args.methods!r}")
+    twice = sorted({m for m in methods if methods.count(m) > 1})
+    if twice:
+        raise SettingError(f"--methods names {', '.join(twice)} more than once")
     for m in methods:
         estimators.get(m)  # unknown names fail before any work
-    out = output_folder(args.out, what="--out")
-    table = reproduce(out, methods=methods, figures=not args.no_figures, progress=not args.quiet)
+    # written into a temporary folder and moved into --out at the end: a failure leaves nothing
+    with staged_folder(args.out, what="--out") as stage:
+        table = reproduce(stage, methods=methods, figures=not args.no_figures, progress=progress(args))
+    out = Path(args.out)
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(table.to_string(index=False))
     print(f"wrote {out / 'reproduce.csv'}" + ("" if args.no_figures else " and figures"))

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
-from ..errors import SettingError
-from ._common import positive
+from ..errors import InputError, SettingError
+from ._common import nonneg_int, positive, progress, snr_db
 
-__all__ = ["add_parser", "run"]
+__all__ = ["add_parser", "run", "MAX_SAMPLES"]
 
 INPUTS = ("none", "step", "sine", "multisine", "chirp", "prbs")
+#: Most samples one simulation writes (1000 s at 10 kHz): a sanity bound, not a resource manager.
+MAX_SAMPLES = 10_000_001
 
 
 def add_parser(sub) -> None:
@@ -24,10 +26,11 @@ def add_parser(sub) -> None:
     s.add_argument("--torque", help="CSV with t, tau2, tau4 to replay (open loop)")
     s.add_argument("--duration", type=positive("--duration"), default=10.0, help="s (default 10)")
     s.add_argument("--rate", type=positive("--rate"), default=10_000.0, help="Hz (default 10000)")
-    s.add_argument("--snr-db", type=float, help="white noise on theta2, theta4 at this SNR (dB re each RMS)")
+    s.add_argument("--snr-db", type=snr_db("--snr-db"),
+                   help="white noise on theta2, theta4 at this SNR (dB re each RMS; inf for none)")
     s.add_argument("--rate-sensor", action="store_true",
                    help="also write theta*_dot, theta*_ddot as measured by an ideal sensor (the paper's setting)")
-    s.add_argument("--seed", type=int, default=0, help="noise and excitation seed (default 0)")
+    s.add_argument("--seed", type=nonneg_int("--seed"), default=0, help="noise and excitation seed (default 0)")
     s.add_argument("--engine", choices=("fast", "control"), default="fast")
     s.add_argument("--out", default="simulation.csv", help="output CSV (default simulation.csv)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -67,22 +70,39 @@ def _excitation(kind: str, amplitude: float, duration: float, seed: int, offset:
     raise SettingError(f"unknown input {kind!r}; choose one of {', '.join(INPUTS)}")
 
 
+def _check_sampling(args, gripper) -> None:
+    """What estimate would refuse is refused before the work: too few samples, a rate below the
+    jaws' Nyquist rate (the one check: :func:`microgrip.records.check_sampling`), too many samples."""
+    from ..records import check_sampling
+
+    n = int(round(args.duration * args.rate)) + 1
+    if n > MAX_SAMPLES:
+        raise SettingError(f"simulate: --duration {args.duration:g} s at --rate {args.rate:g} Hz is {n:.3g} samples, "
+                           f"more than the {MAX_SAMPLES - 1:.0e} one simulation writes: shorten --duration")
+    check_sampling(n, args.rate, gripper, where=f"simulate: --duration {args.duration:g} s at --rate {args.rate:g} Hz",
+                   error=SettingError, fix_n=": lengthen --duration or raise --rate", fix_rate=": raise --rate")
+
+
 def run(args) -> int:
     from ..controller import OpenLoop, SafeGrip
     from ..measure import Noise
-    from ..records import check_output, read_torques, write_csv
+    from ..params import GripperParams
+    from ..records import check_output, check_signals, read_torques, record_from_frame, torque_limit, write_csv
     from ..signals import Replay, Zero
     from ..simulate import simulate
+    from ..validation import number
 
     gripper, tissue = _tissue(args)
+    g = gripper if gripper is not None else GripperParams()
     inputs = [p for p in (args.torque, args.gripper) if p]
     check_output(args.out, inputs, "--out")  # fail before the work, not after
-    if args.seed < 0:
-        raise SettingError(f"--seed must be >= 0, got {args.seed}")
+    _check_sampling(args, g)
+    if args.amplitude is not None:
+        number("--amplitude", args.amplitude, positive=True, hi=torque_limit(g), unit="N m")
     if args.torque:
         if args.controller == "safe-grip":
             raise SettingError("--torque replays recorded torques in open loop; drop --controller safe-grip")
-        rec = read_torques(args.torque, gripper=gripper)
+        rec = read_torques(args.torque, gripper=g)
         if rec.t[0] > 0.0 or rec.t[-1] < args.duration:
             raise SettingError(f"--torque {args.torque} covers t = {rec.t[0]:g}..{rec.t[-1]:g} s, not the simulated "
                                f"0..{args.duration:g} s: shorten --duration or extend the file")
@@ -97,7 +117,15 @@ def run(args) -> int:
         ctrl = SafeGrip(excitation=exc)
     noise = None if args.snr_db is None else Noise.angles(args.snr_db, seed=args.seed)
     df = simulate(tissue, ctrl, gripper=gripper, duration=args.duration, rate=args.rate, engine=args.engine,
-                  noise=noise, rate_sensor=args.rate_sensor, progress=not args.quiet)
+                  noise=noise, rate_sensor=args.rate_sensor, progress=progress(args))
+    # the record must pass the boundary estimate reads through: refuse it here, not there
+    where = f"simulate: the simulated record (c = {tissue.c:g} N s/m, k = {tissue.k:g} N/m)"
+    check_signals(df[["theta2", "theta4"]].to_numpy(), df[["tau2", "tau4"]].to_numpy(), g, where=where,
+                  error=SettingError, advice=": lower the torques (--amplitude, --torque) or stiffen the sample")
+    try:
+        record_from_frame(df, gripper=g, source=where)
+    except InputError as exc:
+        raise SettingError(str(exc)) from None
     write_csv(df, args.out, inputs=inputs, what="--out")
     print(f"wrote {len(df)} samples ({args.duration:g} s at {args.rate:g} Hz, engine {args.engine}) "
           f"of c = {tissue.c:g} N s/m, k = {tissue.k:g} N/m to {args.out}")
