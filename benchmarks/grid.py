@@ -57,14 +57,11 @@ from typing import Any
 
 import numpy as np
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from microgrip.controller import OpenLoop, SafeGrip
-from microgrip.params import PAPER_CASES, GripperParams, Tissue, TissueSchedule
+from microgrip.errors import MicrogripError
+from microgrip.params import PAPER_CASES, GripperParams, Tissue, TissueSchedule, read_toml
 from microgrip.signals import Multisine
+from microgrip.validation import show
 
 __all__ = [
     "GridError",
@@ -562,12 +559,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
         Missing or malformed file, unknown keys, invalid values.
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise GridError(f"{path}: no such grid file") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise GridError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "grid file")
     _check_keys(path, "the file", data, {"grid", "sample", "scenario", "estimator"})
     changes: dict[str, Any] = {}
     table = data.get("grid", {})
@@ -579,6 +571,9 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                 raise GridError(f"{path}: [grid] {key} must be a list, got {value!r}")
             value = tuple(value)
         changes[attr] = value
+    for key in ("sample", "scenario", "estimator"):
+        if key in data and not (isinstance(data[key], list) and all(isinstance(e, dict) for e in data[key])):
+            raise GridError(f"{path}: {key} must be an array of tables ([[{key}]] entries), got {show(data[key])}")
     try:
         if "sample" in data:
             extra = []
@@ -597,6 +592,9 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                     raise GridError(f"{path}: [[scenario]] #{i + 1} needs a name")
                 kw = dict(s)
                 if "switch" in kw:
+                    if not isinstance(kw["switch"], list):
+                        raise GridError(f"{path}: [[scenario]] {s['name']!r}: switch must be two factors [c, k], "
+                                        f"got {show(kw['switch'])}")
                     kw["switch"] = tuple(kw["switch"])
                 if "mismatch" in kw:
                     if not isinstance(kw["mismatch"], dict):
@@ -612,6 +610,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                 _check_keys(path, f"[[estimator]] #{i + 1}", e, allowed)
                 if "name" not in e:
                     raise GridError(f"{path}: [[estimator]] #{i + 1} needs a name (a registered estimator)")
+                _registered(e["name"])
                 kw = dict(e)
                 settings = kw.get("settings", {})
                 if not isinstance(settings, dict):
@@ -621,10 +620,38 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                 specs[spec.label] = spec
             changes["tuning"] = tuple(specs.values())
         grid = replace(base, **changes)
+        _check_runs(grid)
     except TypeError as exc:
         raise GridError(f"{path}: {exc}") from None
-    except GridError as exc:
+    except (GridError, MicrogripError) as exc:
         if str(exc).startswith(f"{path}:"):
             raise
         raise GridError(f"{path}: {exc}") from None
     return grid
+
+
+def _registered(name) -> None:
+    import estimators
+
+    estimators.get(name)  # an unknown name is one line listing the registered ones
+
+
+def _check_runs(grid: Grid) -> None:
+    """What the sweep will simulate is checked when the file is read, not in a worker: every tissue
+    (each sample, and its switched value) within :class:`~microgrip.params.Tissue`'s limits, every
+    believed gripper valid, and the sampling a record must have
+    (:func:`microgrip.records.check_sampling`)."""
+    from microgrip.records import MAX_SAMPLES, check_sampling, n_samples
+
+    check_sampling(n_samples(grid.duration, grid.rate), grid.rate, GripperParams(),
+                   where=f"duration_s = {grid.duration:g} at rate_hz = {grid.rate:g}",
+                   error=GridError, fix_n=": change duration_s or rate_hz", fix_rate=": raise rate_hz",
+                   max_n=MAX_SAMPLES)
+    for sc in grid.selected_scenarios():
+        sc.believed_gripper(GripperParams())
+        for sample in grid.samples():
+            try:
+                grid.schedule(sample, sc)
+            except MicrogripError as exc:
+                raise GridError(f"sample {sample.name!r}" + (f" in scenario {sc.name!r}" if sc.switch else "")
+                                + f": {exc}") from None

@@ -33,8 +33,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from microgrip.errors import MicrogripError
 from microgrip.measure import Noise, apply_noise
 from microgrip.params import GripperParams, ParameterError
+from microgrip.records import check_folder
 
 from . import metrics
 from .grid import PROFILES, EstimatorSpec, Grid, GridError, SampleSpec, Scenario, load_grid, profile
@@ -636,13 +638,13 @@ def bench_command(argv: list[str]) -> int:
                 import dask.distributed  # noqa: F401
             except ImportError:
                 raise BenchError("--scheduler needs Dask: pip install microgrip[cluster]") from None
-        if args.out.exists() and not args.out.is_dir():
-            raise BenchError(f"--out {args.out} exists and is not a directory")
-    except (GridError, BenchError) as exc:
+        check_folder(args.out, what="--out", inputs=[args.grid])  # a file, under a file, unwritable: now
+    except (GridError, BenchError, MicrogripError) as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     try:
-        res = run_grid(grid, args.out, jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet,
+        res = run_grid(grid, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                       progress=not args.quiet and sys.stderr.isatty(),
                        specs=specs)
     except BenchError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)

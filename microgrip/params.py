@@ -209,7 +209,7 @@ def paper_case(n: int | str) -> Tissue:
         raise SettingError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
 
 
-def read_toml(path: str | Path, what: str = "a TOML file") -> dict:
+def read_toml(path: str | Path, what: str = "TOML file") -> dict:
     """The table of the TOML file ``path``: the one reader of TOML files (gripper files, grid files).
 
     UTF-8 (a BOM is accepted). Each failure is one :class:`InputError` line: missing, a folder, not a
@@ -220,22 +220,22 @@ def read_toml(path: str | Path, what: str = "a TOML file") -> dict:
     try:
         st = p.stat()
     except FileNotFoundError:
-        raise InputError(f"{p}: no such file ({what})") from None
+        raise InputError(f"{p}: no such {what}") from None
     except (OSError, ValueError) as exc:
-        raise InputError(f"{p}: cannot read {what} ({getattr(exc, 'strerror', None) or exc})") from None
+        raise InputError(f"{p}: cannot read the {what} ({getattr(exc, 'strerror', None) or exc})") from None
     if stat.S_ISDIR(st.st_mode):
-        raise InputError(f"{p} is a folder, not {what}: give the TOML file's path")
+        raise InputError(f"{p} is a folder, not a {what} (cannot read a folder): give the TOML file's path")
     if not stat.S_ISREG(st.st_mode):
-        raise InputError(f"{p} is not a regular file (a device, pipe or socket); {what} must be a TOML file")
+        raise InputError(f"{p} is not a regular file (a device, pipe or socket); a {what} must be a TOML file")
     try:
         raw = p.read_bytes()
     except OSError as exc:
-        raise InputError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
+        raise InputError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
     try:
         text = raw.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         line = raw[: exc.start].count(b"\n") + 1
-        raise InputError(f"{p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); {what} must be "
+        raise InputError(f"{p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); a {what} must be "
                          "UTF-8") from None
     try:
         return tomllib.loads(text)
@@ -252,7 +252,7 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     limits), each failure one :class:`InputError` line naming the file and the table.
     """
     path = Path(path)
-    data = read_toml(path, "a gripper file")
+    data = read_toml(path, "gripper file")
     unknown = set(data) - {"gripper", "tissue"}
     if unknown:
         raise InputError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [gripper] and [tissue]")

@@ -60,11 +60,13 @@ __all__ = [
     "TIME_JITTER",
     "MIN_SAMPLES",
     "MAX_RATE",
+    "MAX_SAMPLES",
     "record_from_frame",
     "read_record",
     "read_torques",
     "read_table",
     "check_sampling",
+    "n_samples",
     "check_signals",
     "write_csv",
     "write_json",
@@ -88,6 +90,8 @@ TRUTH_SUFFIX = "_true"
 TIME_JITTER = 0.1
 #: Fewest samples a record may hold.
 MIN_SAMPLES = 10
+#: Most samples a simulated record holds (1000 s at 10 kHz): a sanity bound on what is asked for.
+MAX_SAMPLES = 10_000_001
 #: Highest sample rate accepted, Hz: beyond it no gripper sensor samples (a time axis in the wrong unit).
 MAX_RATE = 1e9
 _DELIMITERS = ",;\t|"
@@ -380,10 +384,18 @@ def _numeric(df: pd.DataFrame, name: str, where: str, sep: str | None = None) ->
     return vals
 
 
+def n_samples(duration: float, rate: float) -> int:
+    """Samples of a simulated record, ``round(duration * rate) + 1`` (huge, never an overflow)."""
+    x = float(duration) * float(rate)
+    return int(round(x)) + 1 if x < 1e18 else 10**18
+
+
 def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *, where: str,
-                   error: type[MicrogripError] = InputError, fix_n: str = "", fix_rate: str | None = None) -> None:
-    """The one check of a record's sampling: at least :data:`MIN_SAMPLES` samples, a rate that
-    resolves the jaws (:func:`min_rate`) and at most :data:`MAX_RATE`.
+                   error: type[MicrogripError] = InputError, fix_n: str = "", fix_rate: str | None = None,
+                   max_n: int | None = None) -> None:
+    """The one check of a record's sampling: at least :data:`MIN_SAMPLES` samples (and at most
+    ``max_n``: :data:`MAX_SAMPLES` for what is to be simulated), a rate that resolves the jaws
+    (:func:`min_rate`) and at most :data:`MAX_RATE`.
 
     ``fix_n`` and ``fix_rate`` end the messages (what to change); without ``fix_rate`` a rate
     that is too low suggests the time unit (milliseconds are the usual mistake).
@@ -391,6 +403,8 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
     g = gripper if gripper is not None else GripperParams()
     if n < MIN_SAMPLES:
         raise error(f"{where}: {n} sample(s); a record needs at least {MIN_SAMPLES}{fix_n}")
+    if max_n is not None and n > max_n:
+        raise error(f"{where}: {n:.3g} samples, more than the {max_n - 1:.0e} one simulation holds{fix_n}")
     need = min_rate(g)
     if not rate >= need:
         hint = fix_rate
@@ -595,9 +609,9 @@ def check_output(path: str | Path, inputs: Iterable[str | Path] = (), what: str 
     """``path`` as a Path if an output may be written there, else one :class:`SettingError` line:
     it is one of ``inputs`` (under any spelling, or through a link), a folder, not a regular file
     (a device, a pipe), under a regular file, in a missing or unwritable folder."""
-    path = Path(path)
-    if str(path) == "" or path.name in ("", ".", ".."):
+    if str(path) == "" or Path(path).name in ("", ".", ".."):
         raise SettingError(f"{what} {str(path)!r} is not a file name")
+    path = Path(path)
     for inp in inputs:
         if inp is not None and _same_file(path, Path(inp)):
             raise SettingError(f"{what} {path} is also an input: choose another file name "

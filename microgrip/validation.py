@@ -72,11 +72,12 @@ def number(name: str, value: Any, *, positive: bool = False, nonneg: bool = Fals
         The :class:`MicrogripError` subclass to raise.
     """
     u = f" {unit}" if unit else ""
+    in_u = "" if not unit else f" {unit}" if unit.startswith("(") else f" in {unit}"
     if not _is_number(value):
-        raise error(f"{name} must be a number{u}, got {show(value)}")
+        raise error(f"{name} must be a number{in_u}, got {show(value)}")
     v = float(value)
     if not math.isfinite(v):
-        raise error(f"{name} must be a finite number{u}, got {show(value)}")
+        raise error(f"{name} must be a finite number{in_u}, got {show(value)}")
     if positive and not v > 0:
         raise error(f"{name} must be > 0{u}, got {show(value)}")
     if nonneg and not v >= 0:

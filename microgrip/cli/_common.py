@@ -26,7 +26,9 @@ class Parser(argparse.ArgumentParser):
         self._negative_number_matcher = _NEGATIVE_NUMBER
 
     def error(self, message):
-        raise SettingError(f"{self.prog}: {message} (see --help)")
+        # "microgrip: simulate: argument --rate: ..." (the CLI puts "microgrip: " in front)
+        where = self.prog.split(" ", 1)[1] + ": " if " " in self.prog else ""
+        raise SettingError(f"{where}{message} (see --help)")
 
 
 def finite(name: str):

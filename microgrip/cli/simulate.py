@@ -5,11 +5,9 @@ from __future__ import annotations
 from ..errors import InputError, SettingError
 from ._common import nonneg_int, positive, progress, snr_db
 
-__all__ = ["add_parser", "run", "MAX_SAMPLES"]
+__all__ = ["add_parser", "run"]
 
 INPUTS = ("none", "step", "sine", "multisine", "chirp", "prbs")
-#: Most samples one simulation writes (1000 s at 10 kHz): a sanity bound, not a resource manager.
-MAX_SAMPLES = 10_000_001
 
 
 def add_parser(sub) -> None:
@@ -73,14 +71,12 @@ def _excitation(kind: str, amplitude: float, duration: float, seed: int, offset:
 def _check_sampling(args, gripper) -> None:
     """What estimate would refuse is refused before the work: too few samples, a rate below the
     jaws' Nyquist rate (the one check: :func:`microgrip.records.check_sampling`), too many samples."""
-    from ..records import check_sampling
+    from ..records import MAX_SAMPLES, check_sampling, n_samples
 
-    n = int(round(args.duration * args.rate)) + 1
-    if n > MAX_SAMPLES:
-        raise SettingError(f"simulate: --duration {args.duration:g} s at --rate {args.rate:g} Hz is {n:.3g} samples, "
-                           f"more than the {MAX_SAMPLES - 1:.0e} one simulation writes: shorten --duration")
-    check_sampling(n, args.rate, gripper, where=f"simulate: --duration {args.duration:g} s at --rate {args.rate:g} Hz",
-                   error=SettingError, fix_n=": lengthen --duration or raise --rate", fix_rate=": raise --rate")
+    check_sampling(n_samples(args.duration, args.rate), args.rate, gripper,
+                   where=f"simulate: --duration {args.duration:g} s at --rate {args.rate:g} Hz",
+                   error=SettingError, fix_n=": change --duration or --rate", fix_rate=": raise --rate",
+                   max_n=MAX_SAMPLES)
 
 
 def run(args) -> int:
