@@ -65,7 +65,7 @@ def test_toml_round_trip_and_errors(tmp_path):
     f.write_text("[gripper\n")
     with pytest.raises(InputError, match="not valid TOML"):
         load_toml(f)
-    with pytest.raises(InputError, match="no such file"):
+    with pytest.raises(InputError, match="no such gripper file"):
         load_toml(tmp_path / "missing.toml")
     for text, needle in (("gripper = 5\n", "must be a table"), ("[tissue]\nc = 1e-5\n", "lacks k"),
                          ("[tissue]\nc = -1.0\nk = 1.0\n", "Tissue.c"), ("[gripper]\nd = 'x'\n", "number")):
