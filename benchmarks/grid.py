@@ -621,9 +621,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
             changes["tuning"] = tuple(specs.values())
         grid = replace(base, **changes)
         _check_runs(grid)
-    except TypeError as exc:
-        raise GridError(f"{path}: {exc}") from None
-    except (GridError, MicrogripError) as exc:
+    except (TypeError, ValueError) as exc:  # GridError, SettingError, and what a value of the wrong shape raises
         if str(exc).startswith(f"{path}:"):
             raise
         raise GridError(f"{path}: {exc}") from None
@@ -638,20 +636,28 @@ def _registered(name) -> None:
 
 def _check_runs(grid: Grid) -> None:
     """What the sweep will simulate is checked when the file is read, not in a worker: every tissue
-    (each sample, and its switched value) within :class:`~microgrip.params.Tissue`'s limits, every
-    believed gripper valid, and the sampling a record must have
-    (:func:`microgrip.records.check_sampling`)."""
+    (each paper and user sample, the corners of the random tissues' ranges, each switched to its
+    second value) within :class:`~microgrip.params.Tissue`'s limits, every believed gripper valid,
+    and the sampling a record must have (:func:`microgrip.records.check_sampling`)."""
     from microgrip.records import MAX_SAMPLES, check_sampling, n_samples
 
     check_sampling(n_samples(grid.duration, grid.rate), grid.rate, GripperParams(),
                    where=f"duration_s = {grid.duration:g} at rate_hz = {grid.rate:g}",
                    error=GridError, fix_n=": change duration_s or rate_hz", fix_rate=": raise rate_hz",
                    max_n=MAX_SAMPLES)
+    tissues = [(f"paper-{i}", PAPER_CASES[i].c, PAPER_CASES[i].k) for i in grid.paper_cases]
+    tissues += [(s.name, s.c, s.k) for s in grid.extra_samples]
+    if grid.n_random:
+        tissues += [(f"random ({name})", c, k) for name, c, k in
+                    (("c_range, k_range high", grid.c_range[1], grid.k_range[1]),
+                     ("c_range, k_range low", grid.c_range[0], grid.k_range[0]))]
     for sc in grid.selected_scenarios():
         sc.believed_gripper(GripperParams())
-        for sample in grid.samples():
+        for name, c, k in tissues:
             try:
-                grid.schedule(sample, sc)
+                Tissue(c=float(c), k=float(k))
+                if sc.switch is not None:
+                    Tissue(c=float(c) * sc.switch[0], k=float(k) * sc.switch[1])
             except MicrogripError as exc:
-                raise GridError(f"sample {sample.name!r}" + (f" in scenario {sc.name!r}" if sc.switch else "")
+                raise GridError(f"sample {name!r}" + (f" in scenario {sc.name!r}" if sc.switch else "")
                                 + f": {exc}") from None

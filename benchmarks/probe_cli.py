@@ -503,11 +503,12 @@ def _entry_point() -> list[str]:
     return [exe] if Path(exe).exists() else [sys.executable, "-m", "microgrip.cli"]
 
 
-def run_case(case: Case, ws: Path, template: Path | None = None) -> Result:
+def run_case(case: Case, ws: Path, template: Path | None = None, inspect=None) -> Result:
     """Run ``case`` in the work folder ``ws`` and return what happened (nothing is judged here).
 
-    With ``template`` (the pristine work folder), ``ws`` is rebuilt from it after a case that
-    changed or left anything."""
+    ``inspect(ws, result)``, if given, is called before the case's outputs are removed. With
+    ``template`` (the pristine work folder), ``ws`` is rebuilt from it after a case that changed or
+    left anything."""
     argv = [a.replace("{ws}", str(ws)) for a in case.argv]
     before = _snapshot(ws)
     cwd = os.getcwd()
@@ -543,6 +544,8 @@ def run_case(case: Case, ws: Path, template: Path | None = None) -> Result:
     produced = [n for n in case.outputs if (ws / n).is_file() and (ws / n).stat().st_size > 0]
     res = Result(case, code if isinstance(code, int) else 1, out, err, created=created, changed=changed,
                  produced=produced, seconds=seconds)
+    if inspect is not None:
+        inspect(ws, res)
     for name in case.outputs:  # a passing case's outputs go, for the next case
         p = ws / name
         if p.is_dir():

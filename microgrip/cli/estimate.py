@@ -82,7 +82,7 @@ def run(args) -> int:
         est = estimators.create(method, **settings)
     inputs = [p for p in (args.data, args.gripper) if p]
     sidecar = None
-    if args.out:
+    if args.out is not None:  # --out '' is refused, not taken for "no output"
         check_output(args.out, inputs, "--out")
         sidecar = Path(args.out).with_suffix(".json")
         if sidecar.name == Path(args.out).name:
