@@ -13,17 +13,24 @@ and keeps apart what is *truth* (a simulator's noise-free values, columns ending
 estimators never see it; the harness and tests judge against it.
 
 Checks (each failure is one :class:`~microgrip.errors.InputError` line saying what to fix):
-the file is a readable CSV (comma, semicolon or tab separated, UTF-8); every measured column is
-present, numeric and finite; the time axis increases strictly and is uniform (each stamp within
-:data:`TIME_JITTER` of a step from the regular grid: rounding in printed time stamps is accepted,
-gaps are not); the sample rate resolves the jaws' resonance (and the message suggests the time
-unit when it does not: milliseconds are the usual mistake); angles and torques have magnitudes the
-gripper can produce (radians, newton metres).
+the file is a regular file holding CSV text (UTF-8 with or without BOM, or UTF-16 with its BOM;
+comma, semicolon, tab, bar or white-space separated, one delimiter: a header mixing two is named);
+every measured column is present once, numeric and finite; the time axis increases strictly and
+is uniform (each stamp within :data:`TIME_JITTER` of a step from the regular grid: rounding in
+printed time stamps is accepted, gaps are not); the sampling is what estimation needs
+(:func:`check_sampling`: at least :data:`MIN_SAMPLES` samples, a rate that resolves the jaws'
+resonance, with the time unit suggested when it does not, milliseconds being the usual mistake, and
+at most :data:`MAX_RATE`); angles and torques have magnitudes the gripper can produce
+(:func:`check_signals`: radians, newton metres). The simulator's command line calls the same two
+functions, so it refuses to write what the boundary would refuse to read.
 
-Outputs: :func:`write_csv` and :func:`write_json` write through a temporary file in the target
-folder and rename it into place, so an output is either complete or absent; they refuse to write
-onto an input file and say so when the target is a folder, lies under a regular file or cannot be
-written.
+Outputs: :func:`write_all` (and :func:`write_csv`, :func:`write_json`) write through temporary
+files in the target folder and rename them into place only when all are complete, so outputs are
+either complete or absent; they refuse to write onto an input (under any spelling, or through a
+link), onto a folder or anything that is not a regular file, under a regular file, or into a folder
+that is missing or not writable, and an OS error at write time (a read-only file system, a refused
+permission, a full disk) is one :class:`~microgrip.errors.SettingError` line. A folder of outputs
+is staged (:func:`staged_folder`) and appears only when the work succeeded.
 """
 
 from __future__ import annotations
