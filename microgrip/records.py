@@ -421,7 +421,8 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
                 if rate * factor >= need:
                     hint = f"; if t is in {unit}, divide it by {factor:.0e} (t must be in seconds)"
                     break
-        raise error(f"{where}: the sample rate {rate:.4g} Hz (step {1 / rate:.4g} s) cannot resolve the jaws' "
+        step = 1 / rate if rate > 0 else math.inf
+        raise error(f"{where}: the sample rate {rate:.4g} Hz (step {step:.4g} s) cannot resolve the jaws' "
                     f"resonance at {need / 2:.4g} Hz: at least {need:.4g} Hz is needed{hint}")
     if not rate <= MAX_RATE:
         raise error(f"{where}: the sample rate {rate:.4g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
