@@ -246,7 +246,7 @@ CASES: tuple[Case, ...] = (
     _c("estimate --out folder", "out-path", *EST, "--out", "adir", needle=("folder",)),
     _c("estimate --out under a file", "out-path", *EST, "--out", "afile/est.csv", needle=("afile",)),
     _c("estimate --out in a missing folder", "out-path", *EST, "--out", "nodir/est.csv", needle=("nodir",)),
-    _c("estimate --out .json (= its sidecar)", "out-path", *EST, "--out", "est.json", needle=("json",)),
+    _c("estimate --out ''", "out-path", *EST, "--out", "", needle=("file name",)),
     _c("estimate --out whose sidecar is a folder", "out-path", *EST, "--out", "side.csv", needle=("side.json",)),
     _c("estimate --out a FIFO", "out-path", *EST, "--out", "fifo.csv", needle=("regular file",)),
     _c("estimate --out = --gripper", "out-path", *EST, "--gripper", "good.toml", "--out", "good.toml",

@@ -8,14 +8,13 @@ are produced only at the boundary (:meth:`Tissue.as_params`).
 from __future__ import annotations
 
 import math
-import stat
 from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError, SettingError
-from .validation import number, show
+from .validation import number
 
 try:  # Python >= 3.11
     import tomllib
@@ -28,10 +27,7 @@ __all__ = [
     "TissueSchedule",
     "PAPER_CASES",
     "paper_case",
-    "MAX_C",
-    "MAX_K",
     "load_toml",
-    "read_toml",
     "ParameterError",
 ]
 
@@ -121,11 +117,6 @@ class GripperParams:
         return GripperParams(**values)
 
 
-#: Plausibility limits of a sample between micro-jaws: damping, N s/m, and stiffness, N/m.
-MAX_C = 1.0
-MAX_K = 1e3
-
-
 @dataclass(frozen=True)
 class Tissue:
     """Kelvin-Voigt sample between the contact points.
@@ -145,8 +136,8 @@ class Tissue:
         # beyond these the sample is no longer soft tissue between micro-jaws (and the jaw
         # dynamics become arbitrarily stiff): c 1 N s/m is 1e12 times the hinge damping's
         # linear equivalent, k 1e3 N/m is 3e6 times the hinge stiffness's
-        number("Tissue.c", self.c, positive=True, hi=MAX_C, unit="N s/m")
-        number("Tissue.k", self.k, positive=True, hi=MAX_K, unit="N/m")
+        _check_positive("Tissue", "c", self.c, hi=1.0)
+        _check_positive("Tissue", "k", self.k, hi=1e3)
 
     def as_params(self) -> dict[str, float]:
         """python-control ``params`` for the gripper system."""
@@ -216,6 +207,8 @@ def read_toml(path: str | Path, what: str = "TOML file") -> dict:
     regular file, unreadable, not UTF-8 (with the offending byte's line), not TOML (with tomllib's
     position).
     """
+    import stat
+
     p = Path(path)
     try:
         st = p.stat()
@@ -251,6 +244,8 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     every value goes through the dataclasses' checks (numbers, ranges, the tissue's plausibility
     limits), each failure one :class:`InputError` line naming the file and the table.
     """
+    from .validation import show
+
     path = Path(path)
     data = read_toml(path, "gripper file")
     unknown = set(data) - {"gripper", "tissue"}

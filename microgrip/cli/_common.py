@@ -10,7 +10,7 @@ import sys
 
 from ..errors import MicrogripError, SettingError
 
-__all__ = ["Parser", "positive", "finite", "nonneg_int", "snr_db", "key_value", "progress"]
+__all__ = ["Parser", "positive", "finite", "nonneg_int", "snr_db", "file_name", "key_value", "progress"]
 
 # what argparse should take as a negative number (a value), not as an option: -1, -1.5, -1e-3,
 # -inf, -nan (its own pattern knows only -1 and -1.5, so "--snr-db -inf" said "expected one argument")
@@ -81,6 +81,15 @@ def snr_db(name: str):
             return ChannelNoise(snr_db=v).snr_db
         except MicrogripError as exc:
             raise argparse.ArgumentTypeError(str(exc).replace("ChannelNoise.snr_db", name)) from None
+    return conv
+
+
+def file_name(name: str):
+    """Argument type: a non-empty path (``--out ''`` is a mistake, not "no output")."""
+    def conv(text: str) -> str:
+        if not text.strip():
+            raise argparse.ArgumentTypeError(f"{name} needs a file name, got {text!r}")
+        return text
     return conv
 
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DivergedError, SettingError
-from ._common import key_value
+from ._common import file_name, key_value
 
 __all__ = ["add_parser", "run", "DEFAULT_METHOD", "IDENTIFIABLE_REL"]
 
@@ -28,7 +28,8 @@ def add_parser(sub) -> None:
     e = sub.add_parser("estimate", help="estimate c and k from a measurement CSV")
     e.add_argument("data", help="CSV with t, theta2, theta4, tau2, tau4 (SI units)")
     e.add_argument("--method", default=None, help=f"estimator name (default {DEFAULT_METHOD}); see the README")
-    e.add_argument("--out", help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
+    e.add_argument("--out", type=file_name("--out"),
+                   help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
     e.add_argument("--gripper", help="TOML file with the gripper constants the estimator assumes")
     e.add_argument("--derivatives", choices=("derive", "measured"), default="derive",
                    help="regression methods: derive rates from the angles (default) or use the record's "
@@ -82,12 +83,11 @@ def run(args) -> int:
         est = estimators.create(method, **settings)
     inputs = [p for p in (args.data, args.gripper) if p]
     sidecar = None
-    if args.out is not None:  # --out '' is refused, not taken for "no output"
+    if args.out:
         check_output(args.out, inputs, "--out")
         sidecar = Path(args.out).with_suffix(".json")
-        if sidecar.name == Path(args.out).name:
-            raise SettingError(f"--out {args.out}: the calibration goes to the .json file next to it; give --out a "
-                               "name ending in .csv")
+        if sidecar == Path(args.out):
+            sidecar = Path(str(args.out) + ".json")
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
