@@ -682,6 +682,7 @@ def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[
                         obj.to_csv(fh, index=False, float_format="%.17g")
                     else:
                         fh.write(json.dumps(_jsonable(obj), indent=2, sort_keys=False, allow_nan=False) + "\n")
+                os.chmod(tmp, _mode(path))
             except OSError as exc:
                 raise SettingError(f"{what} {path}: cannot write ({_reason(exc)})") from None
         placed: list[Path] = []
@@ -702,6 +703,17 @@ def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[
                 if os.path.lexists(tmp):
                     os.unlink(tmp)
     return paths
+
+
+def _mode(path: Path) -> int:
+    """The permissions an output gets: those of the file it replaces, else what the umask gives a
+    new file (a temporary file is created 0600)."""
+    try:
+        return stat.S_IMODE(path.stat().st_mode)
+    except OSError:
+        mask = os.umask(0)
+        os.umask(mask)
+        return 0o666 & ~mask
 
 
 @contextmanager

@@ -311,3 +311,17 @@ def test_device_outputs_are_never_replaced(tmp_path):
     with pytest.raises(SettingError, match="not a regular file"):
         check_output("/dev/null")
     assert Path("/dev/null").is_char_device()
+
+
+def test_outputs_get_the_umask_mode_not_the_temporary_files_0600(tmp_path):
+    from microgrip.records import write_csv
+
+    mask = os.umask(0o022)
+    try:
+        out = write_csv(pd.DataFrame({"a": [1.0]}), tmp_path / "o.csv")
+        assert out.stat().st_mode & 0o777 == 0o644
+        out.chmod(0o640)
+        write_csv(pd.DataFrame({"a": [2.0]}), out)  # a replaced file keeps its mode
+        assert out.stat().st_mode & 0o777 == 0o640
+    finally:
+        os.umask(mask)
