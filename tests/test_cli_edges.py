@@ -235,6 +235,7 @@ def test_sigterm_during_a_write_removes_the_temporary_file(tmp_path, monkeypatch
     assert signal.getsignal(signal.SIGTERM) is before  # restored
 
 
+@pytest.mark.filterwarnings("ignore")  # scipy's ODEintWarning: the library call, outside the CLI
 def test_solver_failures_are_solver_errors():
     from microgrip.controller import OpenLoop
     from microgrip.errors import SolverError
