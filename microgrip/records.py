@@ -443,22 +443,24 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.nd
         i = int(np.argmax(d <= 0))
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s; sort by t and drop duplicate rows")
-    # fit the grid t0 + i dt on t scaled to [0, 1] (no overflow or underflow whatever the unit)
+    # the grid t0 + i dt through the first and last stamps, computed on t scaled to [0, 1] (no
+    # overflow or underflow whatever the unit)
     i_idx = np.arange(n, dtype=float)
     u = (t - t[0]) / span
-    slope, icpt = np.polyfit(i_idx, u, 1)
-    dev = np.abs(u - (icpt + slope * i_idx))
+    frac = i_idx / (n - 1)
+    dev = np.abs(u - frac)
     worst = int(np.argmax(dev))
-    dt = slope * span
-    if dev[worst] > TIME_JITTER * slope:
+    dt = span / (n - 1)
+    step = 1.0 / (n - 1)  # dt on the [0, 1] scale
+    if dev[worst] > TIME_JITTER * step:
         raise InputError(
             f"{where}: the time axis is not uniformly sampled: t = {t[worst]:.9g} s at row {worst + 1} lies "
-            f"{dev[worst] / slope:.2g} steps off the grid of step {dt:.6g} s (a gap or a jitter above "
+            f"{dev[worst] / step:.2g} steps off the grid of step {dt:.6g} s (a gap or a jitter above "
             f"{TIME_JITTER:g} step); resample onto a uniform grid first")
     with np.errstate(all="ignore"):
         rate = 1.0 / dt
     check_sampling(n, rate, gripper, where=where)
-    grid = t[0] + span * (icpt + slope * i_idx)
+    grid = t[0] + span * frac
     return grid, float(dt)
 
 
