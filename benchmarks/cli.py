@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from microgrip.errors import MicrogripError, SettingError
+from microgrip.records import check_folder
 from microgrip.validation import integer
 
 from .grid import PROFILES, load_grid, profile
@@ -57,8 +58,8 @@ def _prepare(argv: list[str]):
             import dask.distributed  # noqa: F401
         except ImportError:
             raise SettingError("--scheduler needs Dask: pip install microgrip[cluster]") from None
-    if args.out.exists() and not args.out.is_dir():
-        raise SettingError(f"--out {args.out} exists and is not a directory")
+    # a file, under a file, an input, unwritable: refused now, before any work
+    check_folder(args.out, what="--out", inputs=[args.grid] if args.grid is not None else [])
     return args, grid, specs
 
 
