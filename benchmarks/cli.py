@@ -89,8 +89,8 @@ def bench_command(argv: list[str]) -> int:
     handler.setLevel(logging.WARNING)
     LOGGER.addHandler(handler)
     try:
-        res = run_grid(grid, args.out, jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet,
-                       specs=specs)
+        res = run_grid(grid, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                       progress=not args.quiet and sys.stderr.isatty(), specs=specs)
     except MicrogripError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return exc.exit_code
