@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 from microgrip.errors import MicrogripError, SettingError
+from microgrip.records import check_folder
 from microgrip.validation import integer
 
 from .grid import PROFILES, load_grid, profile
@@ -57,8 +58,8 @@ def _prepare(argv: list[str]):
             import dask.distributed  # noqa: F401
         except ImportError:
             raise SettingError("--scheduler needs Dask: pip install microgrip[cluster]") from None
-    if args.out.exists() and not args.out.is_dir():
-        raise SettingError(f"--out {args.out} exists and is not a directory")
+    # a file, under a file, an input, unwritable: refused now, before any work
+    check_folder(args.out, what="--out", inputs=[args.grid] if args.grid is not None else [])
     return args, grid, specs
 
 
@@ -88,8 +89,8 @@ def bench_command(argv: list[str]) -> int:
     handler.setLevel(logging.WARNING)
     LOGGER.addHandler(handler)
     try:
-        res = run_grid(grid, args.out, jobs=args.jobs, scheduler=args.scheduler, progress=not args.quiet,
-                       specs=specs)
+        res = run_grid(grid, args.out, jobs=args.jobs, scheduler=args.scheduler,
+                       progress=not args.quiet and sys.stderr.isatty(), specs=specs)
     except MicrogripError as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return exc.exit_code

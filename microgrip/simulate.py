@@ -83,6 +83,8 @@ SENSOR_DERIVATIVE_COLUMNS = ("theta2_dot", "theta4_dot", "theta2_ddot", "theta4_
 STATE_SCALE = np.array([1e-6, 1e-6, 1e-4, 1e-4, 1e-11, 1e-6, 1e-4])
 N_STATES = len(STATE_SCALE)
 _RESTART_EVERY = 1.0  # s
+_SOLVER_HINT = ("; the inputs are finite but the dynamics are too stiff or blow up: check the tissue (c, k), the "
+                "gripper constants and the torques (N m, ~1e-9)")
 #: Default relative tolerance per engine, each within ~5e-8 of a rtol-1e-12 reference on the paper
 #: cases (benchmarks/bench_simulation.py). Radau through python-control costs ~30 s per simulated
 #: second at 1e-7 already. LSODA at 1e-8 would be ~25 % cheaper on the stiff case 2, but misses the
@@ -158,9 +160,9 @@ def _integrate_fast(seg_times, x0, q, scale, rtol):
                                      Dfun=_compiled.model_jac,
                                      rtol=rtol, atol=rtol * scale, mxstep=1_000_000,
                                      full_output=True)
-    if info["message"] != "Integration successful.":
-        raise RuntimeError(f"fast engine: LSODA failed between t = {seg_times[0]:g} and {seg_times[-1]:g} s: "
-                           f"{info['message']}")
+    if info["message"] != "Integration successful." or not np.isfinite(y).all():
+        raise SolverError(f"simulate: the fast engine's LSODA failed between t = {seg_times[0]:g} and "
+                          f"{seg_times[-1]:g} s ({info['message'].rstrip('.')}){_SOLVER_HINT}")
     return y
 
 
@@ -169,8 +171,15 @@ def _integrate_control(seg_times, x0, sys, mode, params, scale, rtol):
 
     n_states = sys.nstates
     kwargs = {"rtol": rtol, "atol": rtol * scale[:n_states]}
-    resp = ct.input_output_response(sys, seg_times, 0.0, x0[:n_states], params=params,
-                                    solve_ivp_method="Radau", solve_ivp_kwargs=kwargs)
+    try:
+        resp = ct.input_output_response(sys, seg_times, 0.0, x0[:n_states], params=params,
+                                        solve_ivp_method="Radau", solve_ivp_kwargs=kwargs)
+    except (RuntimeError, ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        if isinstance(exc, ValueError) and "inf" not in first.lower() and "nan" not in first.lower():
+            raise  # not Radau meeting inf/NaN states: a programming error
+        raise SolverError(f"simulate: the control engine's Radau failed between t = {seg_times[0]:g} and "
+                          f"{seg_times[-1]:g} s ({first}){_SOLVER_HINT}") from None
     states = np.asarray(resp.states).T
     if n_states < len(x0):
         states = np.column_stack([states, np.zeros((len(seg_times), len(x0) - n_states))])
@@ -296,7 +305,7 @@ def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLo
         bar.update(b - a)
     bar.close()
     if not np.isfinite(states).all():
-        raise RuntimeError("simulation produced non-finite states: check the parameters")
+        raise SolverError(f"simulate: the simulation produced non-finite states{_SOLVER_HINT}")
     return _table(t, states, ctrl, g, schedule, cls, mode, sig_a, sig_b, engine, noise, bool(rate_sensor))
 
 
@@ -332,7 +341,7 @@ def _simulate_digital(t, rate, schedule, cls, ctrl, g, engine, noise, rate_senso
                 angle_noise[:, j] = sd * draws[c]
     states, tau2, raw = run(loop, x, angle_noise, schedule)
     if not np.isfinite(states).all():
-        raise RuntimeError("simulation produced non-finite states: check the parameters")
+        raise SolverError(f"simulate: the digital loop produced non-finite states{_SOLVER_HINT}")
     measured = states[:, :2] + angle_noise
     torque_noise = None
     if noise is not None and (noise.tau2 is not None or noise.tau4 is not None):

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DivergedError, SettingError
-from ._common import key_value
+from ._common import file_name, key_value
 
 __all__ = ["add_parser", "run", "DEFAULT_METHOD", "IDENTIFIABLE_REL"]
 
@@ -28,7 +28,8 @@ def add_parser(sub) -> None:
     e = sub.add_parser("estimate", help="estimate c and k from a measurement CSV")
     e.add_argument("data", help="CSV with t, theta2, theta4, tau2, tau4 (SI units)")
     e.add_argument("--method", default=None, help=f"estimator name (default {DEFAULT_METHOD}); see the README")
-    e.add_argument("--out", help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
+    e.add_argument("--out", type=file_name("--out"),
+                   help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
     e.add_argument("--gripper", help="TOML file with the gripper constants the estimator assumes")
     e.add_argument("--derivatives", choices=("derive", "measured"), default="derive",
                    help="regression methods: derive rates from the angles (default) or use the record's "
@@ -42,6 +43,9 @@ def add_parser(sub) -> None:
     e.add_argument("--r", help="measurement noise variance, (N m)^2 (kf)")
     e.add_argument("--sigma-theta", help="angle noise std, rad (ekf, ukf, oe)")
     e.add_argument("--set", action="append", metavar="NAME=VALUE", help="any other estimator setting")
+    e.add_argument("--detect-changes", action="store_true",
+                   help="detect tissue changes (CUSUM on the residuals, 1 false alarm per 1000 s): re-open the "
+                        "estimate at each alarm; adds a 'change' column and lists the alarm times")
     e.add_argument("--quiet", action="store_true", help="only the result lines")
     e.set_defaults(func=run)
 
@@ -82,7 +86,7 @@ def run(args) -> int:
     from .. import __version__
     from ..errors import NotIdentifiableError
     from ..params import GripperParams, load_toml
-    from ..records import check_output, read_record, write_csv, write_json
+    from ..records import check_output, read_record, write_all
 
     method = args.method or DEFAULT_METHOD
     estimators.get(method)  # an unknown method fails before any work
@@ -106,7 +110,12 @@ def run(args) -> int:
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
-    hist = run_estimator(est, record, gripper, calibration=cal, derivatives=args.derivatives)
+    detector = None
+    if args.detect_changes:
+        from estimators.detect import Detector
+
+        detector = Detector()
+    hist = run_estimator(est, record, gripper, calibration=cal, derivatives=args.derivatives, detect=detector)
     names = est.param_names
     if len(hist) == 0:
         raise NotIdentifiableError(f"{method} produced no estimate from {args.data}: the record is too short")
@@ -125,7 +134,7 @@ def run(args) -> int:
         raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record (1-sigma bounds "
                                    f"{bounds}): it needs excitation that moves the jaws (a dither on tau2), or more "
                                    "samples")
-    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names)]
+    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names), "change"]
     out = hist[[c for c in cols if c in hist.columns]]
     summary = {
         "microgrip": __version__, "record": str(args.data), "method": method, "settings": est.settings,
@@ -136,9 +145,10 @@ def run(args) -> int:
         "identifiable": {p: bool(e and p not in unknown) for p, e in zip(names, estimated, strict=True)},
         "floored_to_bound_rows": int(hist.attrs.get("floored", 0)),
     }
-    if args.out:
-        write_csv(out, args.out, inputs=inputs, what="--out")
-        write_json(summary, sidecar, inputs=inputs, what="--out's sidecar")
+    if detector is not None:
+        summary["changes_s"] = list(hist.attrs.get("alarms_s", []))
+    if args.out:  # both or neither
+        write_all([(out, args.out), (summary, sidecar)], inputs=inputs, what="--out")
     if not args.quiet:
         s2, s4 = cal.sigma_theta
         print(f"calibration: angle noise {s2:.3g} rad (theta2), {s4:.3g} rad (theta4); torque hold {cal.hold}; "
@@ -156,6 +166,9 @@ def run(args) -> int:
     print(f"{method}: " + "; ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
     for p, rel in unknown.items():
         print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
+    if detector is not None:
+        times = hist.attrs.get("alarms_s", [])
+        print(f"changes detected at t = {', '.join(f'{x:.4g}' for x in times)} s" if times else "no change detected")
     if args.out:
         print(f"wrote {len(out)} rows to {args.out} and the summary to {sidecar}")
     return 0
