@@ -173,7 +173,7 @@ def run(args) -> int:
     df = simulate(tissue, ctrl, gripper=gripper, duration=args.duration, rate=args.rate, engine=args.engine,
                   noise=noise, rate_sensor=args.rate_sensor, progress=progress(args))
     # the record must pass the boundary estimate reads through: refuse it here, not there
-    where = f"simulate: the simulated record (c = {tissue.c:g} N s/m, k = {tissue.k:g} N/m)"
+    where = f"simulate: the simulated record ({_describe(tissue)})"
     check_signals(df[["theta2", "theta4"]].to_numpy(), df[["tau2", "tau4"]].to_numpy(), g, where=where,
                   error=SettingError, advice=": lower the torques (--amplitude, --torque) or stiffen the sample")
     try:
