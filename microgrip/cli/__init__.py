@@ -1,4 +1,4 @@
-"""``microgrip`` command line: simulate | estimate | select | classify | reproduce | bench.
+"""``microgrip`` command line: simulate | estimate | select | classify | reproduce | design | bench.
 
 Every deliberate error (:class:`microgrip.errors.MicrogripError`) becomes one line on stderr and
 the error's exit code: 2 for bad input or settings, 3 when an estimation failed, diverged or
@@ -14,12 +14,12 @@ import sys
 import warnings
 
 from ..errors import MicrogripError
-from . import classify, estimate, reproduce, select, simulate
+from . import classify, design, estimate, reproduce, select, simulate
 from ._common import Parser
 
 __all__ = ["main"]
 
-_COMMANDS = (simulate, estimate, select, classify, reproduce)
+_COMMANDS = (simulate, estimate, select, classify, reproduce, design)
 
 
 def _parser() -> Parser:
