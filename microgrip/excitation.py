@@ -291,6 +291,14 @@ class LinearModel:
         """Frequency responses tau2 -> (theta2, theta4, u) at ``freqs`` Hz, (nf, 3) complex."""
         return _freqresp(self.A, self.B, self.C, np.asarray(freqs, float))
 
+    def ss(self):
+        """The model as a python-control state space ``control.ss`` (input tau2 in N m; outputs
+        theta2, theta4 in rad and u in m; states the deviations from ``x``)."""
+        import control as ct
+
+        return ct.ss(self.A, self.B[:, None], self.C, np.zeros((3, 1)), inputs=["tau2"],
+                     outputs=["theta2", "theta4", "u"])
+
 
 def _freqresp(A, B, C, freqs):
     nx = A.shape[0]

@@ -42,6 +42,13 @@ def test_operating_point_balances_and_linearisation_matches_python_control():
     np.testing.assert_allclose(lin.A, ref.A, rtol=1e-5, atol=1e-6 * np.max(np.abs(ref.A)))
     np.testing.assert_allclose(lin.B, ref.B[:, 0], rtol=1e-6)
     np.testing.assert_allclose(lin.C[2], ref.C[2], rtol=1e-5, atol=1e-12)  # u row: (s2, -s4, 0, 0)
+    # the frequency responses the design uses are python-control's of the same model
+    f = np.array([5.0, 300.0, 780.0, 2000.0])
+    fr = ct.frequency_response(lin.ss(), 2 * np.pi * f)
+    np.testing.assert_allclose(lin.response(f), fr.complex[:, 0, :].T, rtol=1e-8)
+    # and the static gain is the operating point's slope: d x_op / d tau0 (central difference)
+    dx = (ex.operating_point(CASE1, tau0 * 1.001) - ex.operating_point(CASE1, tau0 * 0.999)) / (0.002 * tau0)
+    np.testing.assert_allclose(np.ravel(ct.dcgain(lin.ss()))[:2], dx[:2], rtol=1e-6)
 
 
 def _tone_record(t, tau0, freqs, amps, phases, ramp, start):
