@@ -202,22 +202,54 @@ def paper_case(n: int | str) -> Tissue:
         raise SettingError(f"unknown paper case {n!r}: choose 1, 2 or 3") from None
 
 
+def read_toml(path: str | Path, what: str = "TOML file") -> dict:
+    """The table of the TOML file ``path``: the one reader of TOML files (gripper files, grid files).
+
+    UTF-8 (a BOM is accepted). Each failure is one :class:`InputError` line: missing, a folder, not a
+    regular file, unreadable, not UTF-8 (with the offending byte's line), not TOML (with tomllib's
+    position).
+    """
+    import stat
+
+    p = Path(path)
+    try:
+        st = p.stat()
+    except FileNotFoundError:
+        raise InputError(f"{p}: no such {what}") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{p}: cannot read the {what} ({getattr(exc, 'strerror', None) or exc})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{p} is a folder, not a {what} (cannot read a folder): give the TOML file's path")
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p} is not a regular file (a device, pipe or socket); a {what} must be a TOML file")
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise InputError(f"{p}: cannot read the {what} ({exc.strerror or exc})") from None
+    try:
+        text = raw.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = raw[: exc.start].count(b"\n") + 1
+        raise InputError(f"{p}: not UTF-8 text (byte 0x{raw[exc.start]:02x} on line {line}); a {what} must be "
+                         "UTF-8") from None
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        first = str(exc).splitlines()[0] if str(exc) else "TOMLDecodeError"
+        raise InputError(f"{p}: not valid TOML ({first})") from None
+
+
 def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     """Read ``[gripper]`` and optional ``[tissue]`` tables from a TOML file.
 
-    Missing gripper fields take the paper's values; unknown keys are an error (no silent typos).
+    Missing gripper fields take the paper's values; unknown keys are an error (no silent typos);
+    every value goes through the dataclasses' checks (numbers, ranges, the tissue's plausibility
+    limits), each failure one :class:`InputError` line naming the file and the table.
     """
+    from .validation import show
+
     path = Path(path)
-    if path.is_dir():
-        raise InputError(f"{path} is a folder, not a TOML file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read it ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    data = read_toml(path, "gripper file")
     unknown = set(data) - {"gripper", "tissue"}
     if unknown:
         raise InputError(f"{path}: unknown table(s) {', '.join(sorted(unknown))}; expected [gripper] and [tissue]")
@@ -225,7 +257,7 @@ def load_toml(path: str | Path) -> tuple[GripperParams, Tissue | None]:
     def build(cls, key: str):
         table = data.get(key, {})
         if not isinstance(table, dict):
-            raise InputError(f"{path}: {key} must be a table ([{key}] with name = value lines), got {table!r}")
+            raise InputError(f"{path}: {key} must be a table ([{key}] with name = value lines), got {show(table)}")
         names = [f.name for f in fields(cls) if f.init]
         bad = sorted(set(table) - set(names))
         if bad:

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DivergedError, SettingError
-from ._common import key_value
+from ._common import file_name, key_value
 
 __all__ = ["add_parser", "run", "DEFAULT_METHOD", "IDENTIFIABLE_REL"]
 
@@ -28,7 +28,8 @@ def add_parser(sub) -> None:
     e = sub.add_parser("estimate", help="estimate c and k from a measurement CSV")
     e.add_argument("data", help="CSV with t, theta2, theta4, tau2, tau4 (SI units)")
     e.add_argument("--method", default=None, help=f"estimator name (default {DEFAULT_METHOD}); see the README")
-    e.add_argument("--out", help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
+    e.add_argument("--out", type=file_name("--out"),
+                   help="write t, each parameter, <p>_std, <p>_crlb to this CSV (+ a .json sidecar)")
     e.add_argument("--gripper", help="TOML file with the gripper constants the estimator assumes")
     e.add_argument("--derivatives", choices=("derive", "measured"), default="derive",
                    help="regression methods: derive rates from the angles (default) or use the record's "
@@ -85,7 +86,7 @@ def run(args) -> int:
     from .. import __version__
     from ..errors import NotIdentifiableError
     from ..params import GripperParams, load_toml
-    from ..records import check_output, read_record, write_csv, write_json
+    from ..records import check_output, read_record, write_all
 
     method = args.method or DEFAULT_METHOD
     estimators.get(method)  # an unknown method fails before any work
@@ -146,9 +147,8 @@ def run(args) -> int:
     }
     if detector is not None:
         summary["changes_s"] = list(hist.attrs.get("alarms_s", []))
-    if args.out:
-        write_csv(out, args.out, inputs=inputs, what="--out")
-        write_json(summary, sidecar, inputs=inputs, what="--out's sidecar")
+    if args.out:  # both or neither
+        write_all([(out, args.out), (summary, sidecar)], inputs=inputs, what="--out")
     if not args.quiet:
         s2, s4 = cal.sigma_theta
         print(f"calibration: angle noise {s2:.3g} rad (theta2), {s4:.3g} rad (theta4); torque hold {cal.hold}; "
