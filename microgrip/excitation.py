@@ -104,7 +104,7 @@ CREST_GUESS = 1.5
 #: Equivalence-gap tolerance and iteration cap of the multiplicative algorithm on the full grid
 #: (the merged support is then refined to 1e-6): the tones matter, not the last digit of the weights.
 SEARCH_TOL = 1e-3
-SEARCH_ITERATIONS = 400
+SEARCH_ITERATIONS = 200
 #: Under the safe grip the design keeps tau2 this far (relative) inside the controller's clipping.
 GRIP_TAU_MARGIN = 1e-3
 

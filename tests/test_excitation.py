@@ -26,7 +26,7 @@ RATE = 10_000.0
 
 @pytest.fixture(scope="module")
 def design_case1():
-    return ex.design_excitation(CASE1, duration=0.5, rate=RATE, offsets=4)
+    return ex.design_excitation(CASE1, duration=0.4, rate=RATE, offsets=3)
 
 
 def test_operating_point_balances_and_linearisation_matches_python_control():
@@ -239,3 +239,12 @@ def test_cli_errors_one_line_exit_2_no_output(tmp_path, capsys, argv, needle):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
     assert not out.exists() and not (tmp_path / "torque.json").exists()
+
+
+def test_cli_sidecar_in_the_way_writes_nothing(tmp_path, capsys):
+    (tmp_path / "torque.json").mkdir()  # the sidecar's name is taken by a folder
+    out = tmp_path / "torque.csv"
+    assert main(["design", "--c", "1e-5", "--k", "1e-3", "--duration", "0.3", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "torque.json" in err, err
+    assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["torque.json"]

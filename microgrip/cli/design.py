@@ -114,7 +114,7 @@ def run(args) -> int:
     from .. import excitation as ex
     from ..controller import SafeGrip
     from ..params import GripperParams, load_toml
-    from ..records import check_output, write_csv, write_json
+    from ..records import check_output, write_all
 
     inputs = [args.gripper] if args.gripper else []
     out = check_output(args.out, inputs, "--out")
@@ -137,8 +137,7 @@ def run(args) -> int:
     design = ex.design_excitation(tissue, duration=args.duration, rate=args.rate, limits=limits,
                                   controller=controller, sigma_theta=_sigma(args.sigma_theta), gripper=gripper,
                                   offset=args.offset, max_tones=args.max_tones)
-    write_csv(design.table(), out, inputs=inputs, what="--out")
-    write_json(design.to_dict(g), side, inputs=inputs, what="the JSON sidecar")
+    write_all([(design.table(), out), (design.to_dict(g), side)], inputs=inputs, what="--out")  # all or nothing
 
     tones = ", ".join(f"{f:.4g} Hz ({a:.3g} N m)" for f, a in zip(design.frequencies, design.amplitudes, strict=True))
     a = design.achieved
