@@ -89,6 +89,7 @@ def open_loop_row(i, tissue, args, limits):
         row[f"pred_scaled_{n}"] = d.crlb_default_scaled[j]
         row[f"pred_rms_{n}"] = d.crlb_default_rms[j]
     row["rms_torque"], row["rms_scale"] = d.rms_torque, d.default_rms_scale
+    row["rms_default_within_limits"] = d.achieved_default_rms["within_limits"]
     a = d.achieved
     row.update({"design_max_tau2": a["max_abs_tau2_Nm"], "design_min_u": a["min_u_m"], "design_max_u": a["max_u_m"],
                 "design_max_theta": a["max_abs_theta_rad"]})
@@ -164,6 +165,9 @@ def summarise(df: pd.DataFrame, limits: Limits, realised: bool, title: str) -> l
                        f"k median {np.nanmedian(r['k']):.3g} (max {np.nanmax(r['k']):.3g}), geometric mean "
                        f"median {np.nanmedian(geo):.3g} (max {np.nanmax(geo):.3g}); both lower on {_frac(lower)}, "
                        f"both <= 1/3 on {_frac(both)}")
+    if "rms_default_within_limits" in df:
+        out.append(f"the default at the same RMS torque stays within the limits on "
+                   f"{_frac(df['rms_default_within_limits'].astype(bool))}")
     if "lin_c" in df:
         dev = np.maximum(np.abs(df["lin_c"] / df["pred_c"] - 1), np.abs(df["lin_k"] / df["pred_k"] - 1))
         out.append(f"linear approximation vs exact sensitivities (designed record): median |ratio - 1| "

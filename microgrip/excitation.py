@@ -835,7 +835,7 @@ def default_bounds_rms(tissue: TissueModel, duration: float, rate: float, rms: f
     Open loop :data:`DEFAULT_INPUT` (offset and tones scaled together) so that the sampled torque's
     RMS over the record is ``rms`` N m; under the safe grip ``grip`` the dither
     :data:`SAFE_GRIP_DEFAULT` scaled to a dither RMS of ``rms``. The limits are not enforced: this
-    is the comparison at equal torque power. Returns (crlb, scale).
+    is the comparison at equal torque power. Returns (crlb, scale, Y (n, 4) of :data:`CHANNELS`).
     """
     g = gripper or GripperParams()
     rms = number("default_bounds_rms: rms", rms, positive=True, unit="N m")
@@ -844,8 +844,8 @@ def default_bounds_rms(tissue: TissueModel, duration: float, rate: float, rms: f
     d = sig(t)
     s = rms / float(np.sqrt(np.mean(d ** 2)))
     scaled = replace(sig, amplitude=s * sig.amplitude, offset=s * sig.offset)
-    tau, _ = _run(tissue, g, t, rate, s * d, grip, scaled)
-    return _crlb_record(tau, rate, tissue, sigma, g, grip), s
+    tau, Y = _run(tissue, g, t, rate, s * d, grip, scaled)
+    return _crlb_record(tau, rate, tissue, sigma, g, grip), s, Y
 
 
 # ---------------------------------------------------------------------------------------------
@@ -872,7 +872,8 @@ class ExcitationDesign:
         The same for the default input, as it is and scaled by ``default_scale`` to the limits.
     crlb_default_rms, default_rms_scale : numpy.ndarray, float
         The same for the default input scaled by ``default_rms_scale`` to the designed record's RMS
-        torque (open loop: of tau2; safe grip: of the dither), limits not enforced.
+        torque (open loop: of tau2; safe grip: of the dither), limits not enforced;
+        ``achieved_default_rms`` says how far its simulated response goes (usually past them).
     achieved, achieved_default_scaled : dict
         Max |tau2|, min and max u, max |theta| of the simulated responses, and whether they are
         within the limits.
@@ -903,6 +904,7 @@ class ExcitationDesign:
     notes: tuple[str, ...] = ()
     crlb_default_rms: np.ndarray | None = None
     default_rms_scale: float = math.nan
+    achieved_default_rms: dict | None = None
 
     @property
     def rms_torque(self) -> float:
@@ -953,6 +955,7 @@ class ExcitationDesign:
             "rms_torque_Nm": self.rms_torque,
             "default_same_rms_crlb": None if self.crlb_default_rms is None else named(self.crlb_default_rms),
             "default_rms_scale": self.default_rms_scale,
+            "achieved_default_same_rms": self.achieved_default_rms,
             "achieved": self.achieved,
             "achieved_default_scaled": self.achieved_default_scaled,
             "notes": list(self.notes),
@@ -1248,18 +1251,19 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     crlb_def = crlb_def_s = np.full(n_p, np.nan)
     s_def, ach_def = math.nan, {}
     out_tau2 = tau[:, 0] if grip is None else w_dither * s * dither
-    crlb_rms, s_rms = None, math.nan
+    crlb_rms, s_rms, ach_rms = None, math.nan, {}
     if compare:
         crlb_def, crlb_def_s, s_def, Y_def = default_bounds(tissue, duration, rate, limits, sigma, g, grip=grip)
         ach_def = _achieved(Y_def, replace(limits, keep_contact=False), g)
-        crlb_rms, s_rms = default_bounds_rms(tissue, duration, rate, float(np.sqrt(np.mean(out_tau2 ** 2))), sigma,
-                                             g, grip=grip)
+        crlb_rms, s_rms, Y_rms = default_bounds_rms(tissue, duration, rate, float(np.sqrt(np.mean(out_tau2 ** 2))),
+                                                    sigma, g, grip=grip)
+        ach_rms = _achieved(Y_rms, limits, g)
     notes = (f"cost mix over {', '.join(CHANNELS)}: {', '.join(f'{a:g}' for a in best.alpha)}",
              f"dither scaled by {s:.4g} to the simulated response's limits")
     return ExcitationDesign(tissue, mode, duration, rate, limits, tuple(float(v) for v in sigma), t, out_tau2,
                             np.zeros_like(t), best.freqs.copy(), best.amps * s, phases, float(tau0), float(ramp),
                             float(start), crlb, crlb_lin, crlb_def, crlb_def_s, float(s_def), _achieved(Y, limits, g),
-                            ach_def, notes, crlb_rms, float(s_rms))
+                            ach_def, notes, crlb_rms, float(s_rms), ach_rms)
 
 
 def load_dither(path) -> Replay:

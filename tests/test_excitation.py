@@ -156,6 +156,8 @@ def test_design_beats_the_default_and_writes_the_documented_waveform(design_case
     t = d.t
     rms_default = np.sqrt(np.mean((d.default_rms_scale * ex.DEFAULT_INPUT(t)) ** 2))
     np.testing.assert_allclose(rms_default, d.rms_torque, rtol=1e-12)
+    # (it gets there by breaking the limits: more torque peak, compression and tension)
+    assert not d.achieved_default_rms["within_limits"] and d.achieved["within_limits"]
     # the JSON's waveform formula reproduces the record
     rebuilt = _tone_record(d.t, d.offset, d.frequencies, d.amplitudes, d.phases, d.ramp, d.dither_start)
     np.testing.assert_allclose(rebuilt, d.tau2, rtol=0, atol=1e-6 * np.max(np.abs(d.tau2)))
@@ -196,7 +198,7 @@ def test_cli_writes_torque_sidecar_and_prints_the_bounds(tmp_path, capsys):
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert "predicted 1-sigma bound: c " in text and "(default multisine " in text and ", k " in text
-    assert "to the same RMS torque" in text
+    assert "to the same RMS torque" in text and "outside the limits" in text
     df = pd.read_csv(out)
     assert list(df.columns) == ["t", "tau2", "tau4"] and len(df) == 3001
     side = json.loads((tmp_path / "torque.json").read_text())

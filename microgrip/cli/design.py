@@ -156,8 +156,9 @@ def run(args) -> int:
           + ", ".join(parts))
     parts = [f"{name} ratio {_fmt(v / d1)} ({_fmt(d1)})"
              for name, v, d1 in zip(design.param_names, design.crlb, design.crlb_default_rms, strict=True)]
+    ok = "within" if design.achieved_default_rms["within_limits"] else "outside"
     print(f"against the default multisine scaled x{design.default_rms_scale:.3g} to the same RMS torque "
-          f"{design.rms_torque:.3g} N m (limits not enforced): " + ", ".join(parts))
+          f"{design.rms_torque:.3g} N m (its response {ok} the limits): " + ", ".join(parts))
     sig = design.sigma_theta
     how = "given" if args.sigma_theta else "40 dB re each angle's RMS under the default multisine"
     print(f"angle noise sigma_theta = {sig[0]:.3g}, {sig[1]:.3g} rad ({how}); the bounds scale with it, the ratios "
