@@ -22,7 +22,8 @@ Method
 2. *Per-frequency information.* A tone ``a cos(2 pi f t + phi)`` gives, per sample, the Fisher
    information ``(a^2/2) M(f)`` with ``M(f) = sum_j Re(dG_j^H dG_j) / sigma_j^2`` (dG_j the
    derivative of the response of angle j); the static state gives ``M0 = s^T s / sigma^2`` (s the
-   derivative of the static angles at the offset). Distinct tones are orthogonal over whole
+   derivative of the static angles at the offset); a sampled torque replayed with linear
+   interpolation reaches the plant with the gain ``sinc^2(f / rate)``. Distinct tones are orthogonal over whole
    periods, so a multisine of powers P_i = a_i^2 / 2 over N samples has
    ``F ~ N (M0 + sum_i P_i M(f_i))``.
 3. *D-optimal powers.* The peak limits are replaced by power costs, channel c (torque, u, theta2,
@@ -44,8 +45,9 @@ Method
    bound is the record's Cramer-Rao bound from the exact sensitivities d x_n / d(x0, log p), the
    initial state a nuisance (as in ``estimators.bounds``).
 
-The yardstick is the simulator's default open-loop multisine (:data:`DEFAULT_INPUT`), as it is and
-scaled up to the same torque and compression limits (:func:`default_bounds`).
+The yardstick is the simulator's default open-loop multisine (:data:`DEFAULT_INPUT`), as it is,
+scaled up to the same torque and compression limits (:func:`default_bounds`), and scaled to the
+designed record's RMS torque (:func:`default_bounds_rms`; its response then exceeds the limits).
 """
 
 from __future__ import annotations
