@@ -135,7 +135,7 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class Record:
     """One validated measurement record (SI units); build it with :func:`record_from_frame` or
     :func:`read_record`, never by hand.
@@ -180,6 +180,12 @@ class Record:
                 object.__setattr__(self, name, _frozen(v))
         object.__setattr__(self, "truth", MappingProxyType({k: _frozen(v) for k, v in self.truth.items()}))
         object.__setattr__(self, "attrs", MappingProxyType(dict(self.attrs)))
+
+    def __repr__(self) -> str:
+        sensors = ", rates and accelerations" if self.has_derivatives else ""
+        truth = f", truth {', '.join(self.truth)}" if self.truth else ""
+        return (f"Record({self.source!r}: {self.n} samples, {self.duration:g} s at {self.rate:g} Hz; angles, "
+                f"torques{sensors}{truth})")
 
     @property
     def n(self) -> int:

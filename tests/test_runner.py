@@ -64,12 +64,14 @@ class Echo(StateEstimator):
 
 def test_history_schema(data):
     h = run(ForgettingFactorRLS(), data, derivatives="measured")
-    assert list(h.columns) == [*BASE, "residual_1", "residual_2"]
+    assert list(h.columns) == [*BASE, "residual_1", "residual_2", "c_crlb", "k_crlb"]
     assert len(h) == data.n
+    # the stated sigma is never below the record's Cramer-Rao bound
+    assert (h["c_std"] >= h["c_crlb"]).all() and (h["k_std"] >= h["k_crlb"]).all()
     np.testing.assert_array_equal(h["t"], data.t)
     assert h.attrs["estimator"] == "rls" and h.attrs["kind"] == "regression"
     assert h.attrs["derivatives"] == "measured"
-    h1 = run(ForgettingFactorRLS(joints="2"), data, derivatives="measured")
+    h1 = run(ForgettingFactorRLS(joints="2"), data, derivatives="measured", bound=False)
     assert list(h1.columns) == [*BASE, "residual"]
     assert (h["c_std"] >= 0).all() and (h["k_std"] >= 0).all()
 
@@ -85,7 +87,7 @@ def test_state_estimators_see_angles_and_torques_and_the_calibration(data):
     est = Echo()
     cal = calibrate(data, hold="zoh")
     h = run(est, data, calibration=cal)
-    assert est._seen == data.n and list(h.columns) == [*BASE, "residual_1", "residual_2"]
+    assert est._seen == data.n and list(h.columns) == [*BASE, "residual_1", "residual_2", "c_crlb", "k_crlb"]
     np.testing.assert_array_equal(h["c"], data.theta[:, 0])
     assert est.calibration is cal
 
