@@ -77,3 +77,15 @@ def test_digital_safe_grip_and_its_zoh_replay_end_to_end(tmp_path):
     np.testing.assert_array_equal(r.tau2, d.tau2)
     for col in ("theta2_true", "theta4_true"):
         assert np.max(np.abs(r[col] - d[col])) <= 1e-6 * np.max(np.abs(d[col]))
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--model", "zener", "--method", "rls"], "rls estimates Kelvin-Voigt c, k only"),
+    (["--model", "zener", "--set", "model=hunt-crossley"], "given twice"),
+])
+def test_estimate_model_refusals_come_before_any_work(tmp_path, capsys, argv, needle):
+    missing = tmp_path / "never-read.csv"  # the refusal is about the settings: the record is not opened
+    out = tmp_path / "est.csv"
+    assert main(["estimate", str(missing), *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1 and not out.exists()

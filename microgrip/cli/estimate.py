@@ -36,6 +36,9 @@ def add_parser(sub) -> None:
                         "sensor columns theta*_dot, theta*_ddot")
     e.add_argument("--torque-hold", choices=("auto", "zoh", "linear", "cubic"), default="auto",
                    help="how the torques move between samples (default auto: inferred from the record)")
+    e.add_argument("--model", choices=("kelvin-voigt", "hunt-crossley", "zener"), default=None,
+                   help="tissue model to estimate (default kelvin-voigt: c, k; hunt-crossley: k, b, n; zener: k_e, "
+                        "k_m, c_m); methods that estimate other models: oe")
     e.add_argument("--preset", choices=("paper",), help="the paper's settings (lambda 0.99, P0 1e20 I, ...)")
     e.add_argument("--lam", help="forgetting factor (rls)")
     e.add_argument("--p0", help="initial covariance scale (rls, kf)")
@@ -91,6 +94,15 @@ def run(args) -> int:
     method = args.method or DEFAULT_METHOD
     estimators.get(method)  # an unknown method fails before any work
     settings = _settings(args, method)
+    if args.model is not None:
+        if "model" in settings:
+            raise SettingError("the tissue model is given twice (--model and --set model=...)")
+        try:
+            settings.update(estimators.convert_settings(method, {"model": args.model}))
+        except SettingError:
+            raise SettingError(f"--model {args.model}: the method {method} estimates Kelvin-Voigt c, k only; use "
+                               "--method oe for the other tissue models") from None
+    model = settings.get("model", "kelvin-voigt")
     if args.preset == "paper":
         from benchmarks.reproduce import paper_estimator
 
@@ -109,7 +121,7 @@ def run(args) -> int:
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
-    cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
+    cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold, model=model)
     detector = None
     if args.detect_changes:
         from estimators.detect import Detector
