@@ -105,6 +105,7 @@ __all__ = [
     "torque_at",
     "factor_core",
     "step_core",
+    "step_points_core",
     "record_core",
     "step",
     "simulate_record",
@@ -752,6 +753,99 @@ def step_core(ys, tp, h, nsub, model_id, p, gp, sc, mode, S, ws):
                 halvings += 1
                 ws.info[_I_NHALF] += 1.0
     return STATUS_OK
+
+
+@_kernel
+def step_points_core(Y, Pp, tp, h, nsub, model_id, gp, sc, ws, ws_row, zsave, status):
+    """Advance every row of ``Y`` (m, nx) in place over ``h`` s, row i with the tissue parameters
+    ``Pp[i]`` (m, np), without sensitivities: the sigma points of an unscented filter in one call.
+
+    Row 0 (the filter's mean) is stepped with ``ws``, which keeps its Newton matrices and its
+    predictor across calls as for one trajectory. The other rows share them: each starts from
+    the Newton matrices row 0 ended with (for the same substep length) and from the predictor
+    row 0 started from (the previous interval's stages, extrapolated). Both only set the
+    convergence rate: a row whose Newton iteration does not converge with them is refactored at
+    its own state, as any step is (see :func:`step_core`), so every row is the Radau solution of
+    its own state and parameters to the Newton tolerance.
+
+    Parameters
+    ----------
+    Y : array (m, nx)
+        Scaled states, overwritten with the new ones (a row that failed holds garbage).
+    Pp : array (m, np)
+        Packed tissue parameters of each row (SI).
+    tp, h, nsub, model_id, gp, sc
+        As for :func:`step_core`.
+    ws : Workspace
+        Row 0's work arrays, kept between calls.
+    ws_row : Workspace
+        Scratch work arrays of the same model for the other rows.
+    zsave : array (3, nx)
+        Scratch.
+    status : int array (m,)
+        Receives each row's status code.
+
+    Returns
+    -------
+    int
+        The number of rows that failed (0: all STATUS_OK); STATUS_SHAPE's rows count as failed.
+    """
+    m = Y.shape[0]
+    nx = Y.shape[1]
+    if (Pp.shape[0] != m or ws_row.mr.shape[0] != nx or ws_row.dfp.shape[0] != Pp.shape[1]
+            or zsave.shape[0] != 3 or zsave.shape[1] != nx or status.shape[0] != m):
+        for i in range(status.shape[0]):
+            status[i] = STATUS_SHAPE
+        return status.shape[0]
+    np_ = Pp.shape[1]
+    # no sensitivities (SENS_NONE): S is only shape-checked; ws.g (used by cheap sensitivities only) fits
+    S = ws.g
+    if S.shape[1] != nx + np_:
+        for i in range(m):
+            status[i] = STATUS_SHAPE
+        return m
+    pred = ws.info[_I_PRED]
+    hpred = ws.info[_I_HPRED]
+    for i in range(3):
+        for r in range(nx):
+            zsave[i, r] = ws.zprev[i, r]
+    failed = 0
+    if m == 0:
+        return 0
+    st = step_core(Y[0], tp, h, nsub, model_id, Pp[0], gp, sc, SENS_NONE, S, ws)
+    status[0] = st
+    if st != STATUS_OK:
+        failed += 1
+    hs = h / nsub
+    shared = ws.info[_I_HFAC] == hs and st == STATUS_OK
+    copied = False
+    nlu = ws_row.info[_I_NLU]
+    for k in range(1, m):
+        if shared and not copied:
+            # row 0's Newton matrices, copied once (again only after a row refactored its own)
+            for r in range(nx):
+                ws_row.pr[r] = ws.pr[r]
+                ws_row.pc[r] = ws.pc[r]
+                for q in range(nx):
+                    ws_row.mr[r, q] = ws.mr[r, q]
+                    ws_row.mc[r, q] = ws.mc[r, q]
+            copied = True
+            nlu = ws_row.info[_I_NLU]
+        ws_row.info[_I_FACTORED] = 1.0 if shared else 0.0
+        ws_row.info[_I_HFAC] = hs
+        for i in range(3):
+            for r in range(nx):
+                ws_row.zprev[i, r] = zsave[i, r]
+        ws_row.info[_I_PRED] = pred
+        ws_row.info[_I_HPRED] = hpred
+        ws_row.info[_I_FACCON] = ws.info[_I_FACCON]
+        st = step_core(Y[k], tp, h, nsub, model_id, Pp[k], gp, sc, SENS_NONE, S, ws_row)
+        status[k] = st
+        if st != STATUS_OK:
+            failed += 1
+        if ws_row.info[_I_NLU] != nlu:
+            copied = False
+    return failed
 
 
 @_jit
