@@ -1,352 +1,112 @@
-"""Augmented-state Kalman filters: the jaws' state and the sample's (log c, log k) estimated together.
+"""Augmented-state Kalman filters: the jaws' state and the sample's log parameters estimated together.
 
-Both filters run on the state ``(theta2, theta4, theta2_dot, theta4_dot, log c, log k)`` with only
-the two angles measured and the torques as known inputs (paper eqs 1-2, see
-``/work/shared/reference/model.md``). They differ only in how they propagate the uncertainty:
-:class:`AugmentedEKF` (``"ekf"``) linearises the discrete step with its exact Jacobian,
-:class:`AugmentedUKF` (``"ukf"``) propagates Merwe-scaled sigma points.
+Both filters run on the state ``x = (theta2, theta4, theta2_dot, theta4_dot[, F_m], log p)``: the
+jaw state (plus the tissue model's extra state, Zener's Maxwell force) and the logarithms of the
+tissue parameters (``param_names`` of the model: Kelvin-Voigt c, k; Hunt-Crossley k, b, n;
+Zener k_e, k_m, c_m). Only the two angles are measured, the torques are known inputs (paper eqs
+1-2, ``/work/shared/reference/model.md``). :class:`AugmentedEKF` (``"ekf"``) linearises the discrete
+step with its exact Jacobian, :class:`AugmentedUKF` (``"ukf"``) propagates Merwe scaled sigma points.
 
-Internal scaling (why): angles are ~1e-6..1e-3 rad, rates ~1 rad/s, c spans 1e-11..1e-2 N s/m.
-The filters therefore work on
+Prediction: the shared compiled Radau IIA step of :mod:`microgrip.integrate` (order 5, L-stable:
+paper case 2 has ``h lambda ~ -300`` at 10 kHz), torque between samples by the record's hold
+(``zoh | linear | cubic``, :func:`microgrip.integrate.torque_poly`, the output-error fit's), the
+EKF's transition matrix the exact derivative of the converged step. A step whose Newton iteration
+fails is retried with 4 and 16 times the substeps before the filter gives up.
 
-* ``theta_i / sigma_i`` and ``theta_i_dot / (sigma_i omega_i)``, where ``sigma_i`` is the angle
-  measurement noise std (``sigma_theta``) and ``omega_i = sqrt(k_i / I_i)`` the jaw's natural
-  frequency: the measurement noise is then the identity and the jaw covariances are O(1);
-* ``log c`` and ``log k``: positive by construction, and one prior std covers decades.
+Scaling (why): angles are ~1e-6..1e-3 rad, rates ~1 rad/s, c spans 1e-11..1e-2 N s/m. The filters
+work on ``theta_i / sigma_i`` and ``theta_i_dot / (sigma_i omega_i)`` (sigma_i the angle noise,
+omega_i the jaw's natural frequency: the measurement noise is the identity, the jaw covariances
+O(1)) and on log p (positive by construction; one prior std covers decades).
 
-The prediction integrates the nonlinear dynamics from one sample to the next with the shared
-3-stage Radau IIA step of :mod:`microgrip.integrate` (order 5, L-stable, stiffly accurate:
-paper case 2 has ``h lambda ~ -300`` at 10 kHz). The EKF's transition Jacobian is the exact
-derivative of the converged discrete step (implicit function theorem on the collocation
-equations, ``sensitivities='exact'`` there), built from the model's own kernels (no re-derived
-dynamics).
+Defaults come from the record (no tuning): ``sigma_theta``, ``hold`` from the run's
+:class:`~microgrip.calibrate.Calibration`, ``substeps`` from :func:`microgrip.integrate.default_substeps`,
+and the initial estimate from an output-error fit on the first ``init_window`` seconds
+(:func:`estimators.oe.fit_output_error`): see :class:`AugmentedEKF` and ``_initial_prior``.
 
-Between samples only the sampled torques are known; the step uses the cubic through the last
-four (``torque_interp``): the linear rule's error is a model error that biased k by ~1 % on a
-200 Hz multisine. The EKF limits each update's move in (log c, log k) to a trust region
-(``max_log_step``): far from the truth its linearisation in log c holds over a fraction of a
-decade only, and the plain update jumps by decades and diverges on the first samples.
+State and speed: the filters own their state as plain arrays and run compiled
+(numba, :mod:`estimators._augmented_kernels`): ``run_batch`` is one compiled call over the
+record, ``update`` one compiled call per sample (the same kernel: the two agree to round-off).
+filterpy is the reference implementation of the formulas: ``tests/test_augmented_filterpy.py``
+drives ``filterpy.kalman.ExtendedKalmanFilter`` / ``UnscentedKalmanFilter`` with the same fx, hx,
+F, Q, R and checks that both agree.
 
-filterpy: the EKF's ``predict_x`` (filterpy's override point) runs the compiled step and sets F
-and Q; filterpy's ``predict`` propagates P. The update and the UKF's predict/update are compiled
-replicas of filterpy's formulas, set on the filterpy objects' own attributes: filterpy's generic
-code costs 60 us (EKF) and 350 us (UKF) a sample here, against a budget of 100 us at 10 kHz.
+Innovations: ``residual`` is the last innovation (rad); :attr:`_Augmented.innovation_cov` its
+covariance S (rad^2); :attr:`_Augmented.innovations` the last ``run_batch``'s (n, 2) innovations,
+(n, 2, 2) S and (n, 2) normalised innovations (S^-1/2 times the innovation, ~N(0, I) when the
+filter is consistent), the input of a change detector.
 """
 
 from __future__ import annotations
 
 import math
+from typing import ClassVar, NamedTuple
 
-import numba
 import numpy as np
-from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
-from microgrip import integrate as _integrate
-from microgrip._numba_cache import cached_jit
-from microgrip.integrate import HOLD_IDS, torque_poly
-from microgrip.layout import MODEL_KV, N_JAW
+from microgrip.calibrate import HOLDS
+from microgrip.errors import DivergedError, EstimationError, SettingError
+from microgrip.integrate import HOLD_IDS, default_scale, default_substeps, simulate_record, torque_poly
+from microgrip.layout import N_JAW
 from microgrip.params import GripperParams
+from microgrip.records import angle_limit
+from microgrip.tissue import MODELS, model_class
+from microgrip.validation import choice, integer, number, pair, show
 
-from .base import Context, EstimatorError, StateEstimator, register
-from .rls import _check_w0
+from . import _augmented_kernels as _K
+from .base import Context, StateEstimator, register
 
-__all__ = ["AugmentedEKF", "AugmentedUKF", "radau_step", "STATE_NAMES"]
+__all__ = ["AugmentedEKF", "AugmentedUKF", "Innovations", "radau_step", "DIVERGENCE_BOX", "LOG_STD_MAX"]
 
-#: The filters' state, in this order (jaw states scaled internally, see the module docstring).
-STATE_NAMES = ("theta2", "theta4", "theta2_dot", "theta4_dot", "log_c", "log_k")
-N_X = 6
+#: Cap of the prior std of a log parameter (dimensionless): e**(2 * 4) ~ 3e3 either way.
+LOG_STD_MAX = 4.0
+#: Prior median of each model's parameters when nothing else is known (SI): the geometric middle
+#: of the plausible range (Kelvin-Voigt: of the paper's cases, c 8.4e-11..8.4e-3, k 2.5e-6..2.5e-3).
+BROAD_W0 = {"kelvin-voigt": (1e-6, 1e-4), "hunt-crossley": (10.0, 1e5, 1.5), "zener": (1e-4, 1e-4, 1e-6)}
+#: A log parameter outside [lo, hi] (SI) is a divergence: the output-error fit's bounds
+#: (estimators.oe.LOG_BOUNDS) widened by two decades either way.
+DIVERGENCE_BOX = {
+    "kelvin-voigt": {"c": (1e-17, 1e2), "k": (1e-12, 1e5)},
+    "hunt-crossley": {"k": (1e-14, 1e17), "b": (1e-17, 1e22), "n": (1e-2, 2.5e2)},
+    "zener": {"k_e": (1e-12, 1e5), "k_m": (1e-12, 1e5), "c_m": (1e-17, 1e2)},
+}
+#: Angles beyond this many times :func:`microgrip.records.angle_limit` (0.1 rad) are a divergence.
+ANGLE_FACTOR = 10.0
+#: The noise floor, relative to the angles' RMS (see :meth:`_Augmented._sigma`).
+SIGMA_FLOOR = 1e-9
+#: Default unmodelled torque, relative to the torques' RMS: the integrator's own error.
+TORQUE_REL = 1e-6
+#: A log parameter that the window determines worse than this (std, dimensionless: the estimate
+#: is less than 3 of its stds from zero) is started at the low end of its typical range, with the
+#: broad prior's std (see ``_initial_prior``).
+UNDETERMINED = 1.0 / 3.0
+#: The low end of each parameter's typical range between micro-jaws (SI): Kelvin-Voigt c and k as
+#: the issue's grid (c 1e-11..1e-2 N s/m, k 1e-6..1e-2 N/m; the paper's cases lie inside).
+TYPICAL_LOW = {"kelvin-voigt": {"c": 1e-11, "k": 1e-6}, "hunt-crossley": {"k": 1e-2, "b": 1.0, "n": 1.0},
+               "zener": {"k_e": 1e-6, "k_m": 1e-6, "c_m": 1e-11}}
 
-_jit = cached_jit(fastmath=False)  # cached per user: microgrip._numba_cache
 
+class Innovations(NamedTuple):
+    """Innovations of a run, one row per sample (NaN before the filter started).
 
-# ---------------------------------------------------------------------------------------------
-# The prediction step: microgrip.integrate's Radau IIA on the Kelvin-Voigt model, on the scaled
-# augmented state x = (jaw state / sc, log c, log k). These kernels call microgrip.integrate, so
-# they are not cached (numba keys its cache on the caller's file only).
-# ---------------------------------------------------------------------------------------------
-_jit_shared = numba.njit(cache=False, fastmath=False)
-
-
-@_jit_shared
-def _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, ws):
-    """Propagate the scaled augmented state ``x`` (6,) over ``h`` s in ``nsub`` Radau steps.
-
-    ``tp`` (4, 2): torque polynomial over the interval (:func:`microgrip.integrate.torque_poly`).
-    ``f_out`` (6, 6) receives the transition Jacobian (the exact derivative of the discrete
-    step) if ``want_jac``. ``ws``: an integrate workspace; Newton matrices it holds (from a
-    nearby state) are used and refreshed if they no longer converge. Returns False on failure.
+    ``innovation`` (n, 2) rad: measured minus predicted angles; ``S`` (n, 2, 2) rad^2 their
+    predicted covariance; ``normalised`` (n, 2): ``L^-1 innovation`` with ``S = L L^T`` (lower
+    Cholesky factor), white and ~N(0, I) when the filter's model and noise levels are right.
     """
-    p = np.empty(2)
-    p[0] = math.exp(x[4])
-    p[1] = math.exp(x[5])
-    ys = x[:N_JAW].copy()
-    S = np.zeros((N_JAW, N_X))
-    for r in range(N_JAW):
-        S[r, r] = 1.0
-    mode = _integrate.SENS_EXACT if want_jac else _integrate.SENS_NONE
-    st = _integrate.step_core(ys, tp, h, nsub, MODEL_KV, p, gp, sc, mode, S, ws)
-    if st != _integrate.STATUS_OK:
-        return False
-    for r in range(N_JAW):
-        x_out[r] = ys[r]
-    x_out[4] = x[4]
-    x_out[5] = x[5]
-    if want_jac:
-        for r in range(N_X):
-            for q in range(N_X):
-                f_out[r, q] = S[r, q] if r < N_JAW else (1.0 if r == q else 0.0)
-    return True
+
+    innovation: np.ndarray
+    S: np.ndarray
+    normalised: np.ndarray
 
 
-@_jit_shared
-def _step_one(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out):
-    """:func:`_step` with its own Newton matrices (factored at ``x``)."""
-    ws = _integrate._new_workspace(N_JAW, 2)
-    return _step(x, tp, h, nsub, gp, sc, want_jac, x_out, f_out, ws)
-
-
-@_jit_shared
-def _step_many(xs, tp, h, nsub, gp, sc, out):
-    """:func:`_step` for each row of ``xs`` (the UKF's sigma points) in one compiled call.
-
-    The Newton matrices of the first row (the mean) are shared by all rows: they only set the
-    convergence rate, and a row for which they do not converge gets its own.
-    """
-    dummy = np.empty((N_X, N_X))
-    mean = _integrate._new_workspace(N_JAW, 2)
-    x0 = xs[0]
-    p = np.empty(2)
-    p[0] = math.exp(x0[4])
-    p[1] = math.exp(x0[5])
-    hs = h / nsub
-    if _integrate.factor_core(x0[:N_JAW].copy(), _integrate.torque_at(tp, 0.0, 0), _integrate.torque_at(tp, 0.0, 1),
-                              hs, MODEL_KV, p, gp, sc, mean) != _integrate.STATUS_OK:
-        return False
-    ok = True
-    row = _integrate._new_workspace(N_JAW, 2)
-    for i in range(xs.shape[0]):
-        _integrate.copy_factors(mean, row)
-        ok = _step(xs[i], tp, h, nsub, gp, sc, False, out[i], dummy, row) and ok
-    return ok
-
-
-@_jit
-def _ekf_update(x, P, z, r, x_out, P_out, K, SI):
-    """Kalman update of scaled prior (x, P) by the scaled angles z (H = [I 0], R = I).
-
-    The parameter rows of the optimal gain are scaled down when they would move log c or log k
-    by more than ``r`` (a trust region; r = inf: the plain EKF update). The covariance is the
-    Joseph form, exact for whichever gain is used. Returns the factor applied to those rows.
-    """
-    a, b, d = P[0, 0] + 1.0, P[0, 1], P[1, 1] + 1.0
-    det = a * d - b * b
-    si00, si01, si11 = d / det, -b / det, a / det
-    SI[0, 0], SI[0, 1], SI[1, 0], SI[1, 1] = si00, si01, si01, si11
-    y0, y1 = z[0] - x[0], z[1] - x[1]
-    for i in range(N_X):
-        K[i, 0] = P[i, 0] * si00 + P[i, 1] * si01
-        K[i, 1] = P[i, 0] * si01 + P[i, 1] * si11
-    step = max(abs(K[4, 0] * y0 + K[4, 1] * y1), abs(K[5, 0] * y0 + K[5, 1] * y1))
-    scale = 1.0
-    if step > r:
-        scale = r / step
-        for i in range(4, N_X):
-            K[i, 0] *= scale
-            K[i, 1] *= scale
-    for i in range(N_X):
-        x_out[i] = x[i] + K[i, 0] * y0 + K[i, 1] * y1
-    # Joseph form: (I - K H) P (I - K H)^T + K K^T
-    A = np.empty((N_X, N_X))
-    for i in range(N_X):
-        for j in range(N_X):
-            A[i, j] = P[i, j] - K[i, 0] * P[0, j] - K[i, 1] * P[1, j]
-    for i in range(N_X):
-        for j in range(i, N_X):
-            v = A[i, j] - A[i, 0] * K[j, 0] - A[i, 1] * K[j, 1] + K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1]
-            P_out[i, j] = v
-            P_out[j, i] = v
-    return scale
-
-
-@_jit
-def _sqrt_upper(a, U):
-    """Upper U with U^T U = a: Cholesky; a clipped eigen-factor if a is numerically semi-definite.
-
-    Noise-free data make the covariance nearly singular (some state combinations become known
-    to ~1e-8 of their neighbours' spread), where a plain Cholesky fails on round-off.
-    """
-    n = a.shape[0]
-    L = np.zeros((n, n))
-    ok = True
-    for j in range(n):
-        d = a[j, j]
-        for q in range(j):
-            d -= L[j, q] * L[j, q]
-        if not d > 0.0:
-            ok = False
-            break
-        L[j, j] = math.sqrt(d)
-        for i in range(j + 1, n):
-            v = a[i, j]
-            for q in range(j):
-                v -= L[i, q] * L[j, q]
-            L[i, j] = v / L[j, j]
-    if ok:
-        for i in range(n):
-            for j in range(n):
-                U[i, j] = L[j, i]
-        return
-    lam, vec = np.linalg.eigh(0.5 * (a + a.T))
-    for i in range(n):
-        sq = math.sqrt(lam[i]) if lam[i] > 0.0 else 0.0
-        for j in range(n):
-            U[i, j] = sq * vec[j, i]
-
-
-@_jit
-def _merwe_sigmas(x, P, spread, out):
-    """Merwe sigma points (2n+1, n) as filterpy's: x, x + U[k], x - U[k], U^T U = spread * P."""
-    n = x.shape[0]
-    U = np.empty((n, n))
-    _sqrt_upper(spread * P, U)
-    for j in range(n):
-        out[0, j] = x[j]
-    for k in range(n):
-        for j in range(n):
-            out[k + 1, j] = x[j] + U[k, j]
-            out[n + k + 1, j] = x[j] - U[k, j]
-
-
-@_jit_shared
-def _ukf_predict(x, P, Q, wm, wc, spread, tp, h, nsub, gp, sc, sig_f, x_out, P_out):
-    """filterpy's UKF predict in one call: sigma points of (x, P), each through the Radau step,
-    unscented transform + Q into (x_out, P_out), then sigma points of the prior into ``sig_f``."""
-    m, n = sig_f.shape
-    sig = np.empty((m, n))
-    _merwe_sigmas(x, P, spread, sig)
-    if not _step_many(sig, tp, h, nsub, gp, sc, sig_f):
-        return False
-    for j in range(n):
-        acc = 0.0
-        for i in range(m):
-            acc += wm[i] * sig_f[i, j]
-        x_out[j] = acc
-    for a in range(n):
-        for b in range(a, n):
-            acc = Q[a, b]
-            for i in range(m):
-                acc += wc[i] * (sig_f[i, a] - x_out[a]) * (sig_f[i, b] - x_out[b])
-            P_out[a, b] = acc
-            P_out[b, a] = acc
-    _merwe_sigmas(x_out, P_out, spread, sig_f)
-    return True
-
-
-@_jit
-def _ukf_update(x, P, sig_f, wm, wc, z, x_out, P_out, K, y, S, SI):
-    """filterpy's UKF update for h(x) = x[:2], R = I (scaled), in one call; P kept symmetric."""
-    m, n = sig_f.shape
-    zp0 = 0.0
-    zp1 = 0.0
-    for i in range(m):
-        zp0 += wm[i] * sig_f[i, 0]
-        zp1 += wm[i] * sig_f[i, 1]
-    s00, s01, s11 = 1.0, 0.0, 1.0
-    pxz = np.zeros((n, 2))
-    for i in range(m):
-        d0 = sig_f[i, 0] - zp0
-        d1 = sig_f[i, 1] - zp1
-        s00 += wc[i] * d0 * d0
-        s01 += wc[i] * d0 * d1
-        s11 += wc[i] * d1 * d1
-        for a in range(n):
-            da = wc[i] * (sig_f[i, a] - x[a])
-            pxz[a, 0] += da * d0
-            pxz[a, 1] += da * d1
-    det = s00 * s11 - s01 * s01
-    i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-    S[0, 0], S[0, 1], S[1, 0], S[1, 1] = s00, s01, s01, s11
-    SI[0, 0], SI[0, 1], SI[1, 0], SI[1, 1] = i00, i01, i01, i11
-    y[0] = z[0] - zp0
-    y[1] = z[1] - zp1
-    for a in range(n):
-        K[a, 0] = pxz[a, 0] * i00 + pxz[a, 1] * i01
-        K[a, 1] = pxz[a, 0] * i01 + pxz[a, 1] * i11
-        x_out[a] = x[a] + K[a, 0] * y[0] + K[a, 1] * y[1]
-    # P - K S K^T (= P - Pxz K^T), symmetrised
-    for a in range(n):
-        for b in range(a, n):
-            v = P[a, b] - 0.5 * (pxz[a, 0] * K[b, 0] + pxz[a, 1] * K[b, 1]
-                                 + pxz[b, 0] * K[a, 0] + pxz[b, 1] * K[a, 1])
-            P_out[a, b] = v
-            P_out[b, a] = v
-
-
-def radau_step(state, tau_a, tau_b, h, tissue_log, gripper: GripperParams | None = None, *,
-               scale=(1.0, 1.0, 1.0, 1.0), substeps: int = 1, jacobian: bool = False):
-    """One prediction step of the filters' integrator, exposed for tests and studies.
-
-    Parameters
-    ----------
-    state : array_like, shape (4,)
-        Scaled jaw state ``(theta2, theta4, theta2_dot, theta4_dot) / scale``.
-    tau_a, tau_b : array_like, shape (2,)
-        Torques (tau2, tau4) at the start and end of the step, N m (linear in between).
-    h : float
-        Step length, s.
-    tissue_log : array_like, shape (2,)
-        (log c, log k) with c in N s/m, k in N/m.
-    gripper : GripperParams, optional
-        The paper's by default.
-    scale : array_like, shape (4,)
-        Scales of the jaw states (rad, rad, rad/s, rad/s).
-    substeps : int
-        Radau steps per ``h``.
-    jacobian : bool
-        Also return the (6, 6) Jacobian of the scaled augmented state map.
-
-    Returns
-    -------
-    numpy.ndarray or (numpy.ndarray, numpy.ndarray)
-        The new scaled augmented state (6,), and its Jacobian if asked.
-    """
-    gp = (gripper or GripperParams()).as_array()
-    x = np.concatenate([np.asarray(state, float).ravel(), np.asarray(tissue_log, float).ravel()])
-    x_out = np.empty(N_X)
-    f_out = np.empty((N_X, N_X))
-    ok = _step_one(x, _linear_torque(tau_a, tau_b), float(h), int(substeps), gp,
-               np.asarray(scale, float), bool(jacobian), x_out, f_out)
-    if not ok:
-        raise RuntimeError("radau_step: the Newton iteration of the implicit step did not converge")
-    return (x_out, f_out) if jacobian else x_out
-
-
-# ---------------------------------------------------------------------------------------------
-# Settings validation
-# ---------------------------------------------------------------------------------------------
-def _number(name: str, value, *, positive: bool = False, nonneg: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise EstimatorError(f"{name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise EstimatorError(f"{name} must be finite, got {value!r}")
-    if positive and value <= 0:
-        raise EstimatorError(f"{name} must be > 0, got {value!r}")
-    if nonneg and value < 0:
-        raise EstimatorError(f"{name} must be >= 0, got {value!r}")
-    return value
-
-
-def _pair(name: str, value, what: str, *, positive: bool = False, nonneg: bool = False):
-    """One number, or a pair (jaw 2 / jaw 4, or c / k): stored as given, returned as 2 floats."""
-    if isinstance(value, (list, tuple, np.ndarray)):
-        vals = tuple(value)
-        if len(vals) != 2:
-            raise EstimatorError(f"{name} must be one number or a pair ({what}), got {value!r}")
-        out = tuple(_number(name, v, positive=positive, nonneg=nonneg) for v in vals)
-        return out, out
-    v = _number(name, value, positive=positive, nonneg=nonneg)
-    return v, (v, v)
+def _normalise(e: np.ndarray, S: np.ndarray) -> np.ndarray:
+    """L^-1 e per row, S = L L^T (2 x 2, closed form)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        l00 = np.sqrt(S[..., 0, 0])
+        l10 = S[..., 1, 0] / l00
+        l11 = np.sqrt(S[..., 1, 1] - l10 ** 2)
+        n0 = e[..., 0] / l00
+        n1 = (e[..., 1] - l10 * n0) / l11
+    return np.stack([n0, n1], axis=-1)
 
 
 def _vector(name: str, value, n: int) -> np.ndarray:
@@ -357,167 +117,109 @@ def _vector(name: str, value, n: int) -> np.ndarray:
         arr = None
     # math.isfinite per element: cheaper than numpy's reduction for n = 2, once per sample
     if arr is None or arr.shape != (n,) or not all(math.isfinite(v) for v in arr.tolist()):
-        raise EstimatorError(f"{name} must hold {n} finite numbers, got {value!r}")
+        raise SettingError(f"{name} must hold {n} finite numbers, got {show(value)}")
     return arr
 
 
+def _per_param(name: str, value, n: int, what: str, **bounds) -> tuple[tuple[float, ...] | float, np.ndarray]:
+    """One number (for every parameter) or one per parameter: (as stored, as an (n,) array)."""
+    if isinstance(value, (tuple, list, np.ndarray)):
+        vals = tuple(number(name, v, **bounds) for v in np.asarray(value, dtype=object).ravel())
+        if len(vals) != n:
+            raise SettingError(f"{name} must be one number or {n} ({what}), got {show(value)}")
+        return vals, np.array(vals)
+    v = number(name, value, **bounds)
+    return v, np.full(n, v)
+
+
 # ---------------------------------------------------------------------------------------------
-# The model as the filters see it: scaled state, compiled step, process noise.
+# One run: configuration and state (plain arrays: picklable, copied by clone's deepcopy)
 # ---------------------------------------------------------------------------------------------
-class _Model:
-    """Everything the filters' prediction needs for one run (plain arrays: picklable)."""
+class _Run:
+    """Everything one run of a filter needs: the resolved settings, the state, the history."""
 
-    def __init__(self, gripper: GripperParams, sigma_theta, torque_noise, param_walk, substeps: int):
-        g = gripper
-        self.gp = g.as_array()
-        omega = np.array([math.sqrt(g.k2 / g.I2), math.sqrt(g.k4 / g.I4)])  # jaw natural frequencies, rad/s
-        sig = np.asarray(sigma_theta, float)
-        self.scale = np.concatenate([sig, sig * omega])  # rad, rad, rad/s, rad/s
-        self.substeps = int(substeps)
-        # unmodelled torque: white, of std sigma_tau when averaged over one step -> acceleration
-        # PSD (sigma_tau / I)^2 h, Q_jaw = (sigma_tau / I)^2 [[h^4/3, h^3/2], [h^3/2, h^2]]
-        self._acc_var = (np.asarray(torque_noise, float) / np.array([g.I2, g.I4])) ** 2
-        self._walk_var = np.asarray(param_walk, float) ** 2  # (log c, log k) variance per second
-        self._q_h = math.nan
-        self._q = np.zeros((N_X, N_X))
-
-    def Q(self, h: float) -> np.ndarray:
-        """Discrete process noise (6, 6) for a step of ``h`` s, in scaled units."""
-        if not abs(h - self._q_h) <= 1e-9 * h:  # (also true while _q_h is NaN)
-            q = np.zeros((N_X, N_X))
-            sc = self.scale
-            for j in range(2):
-                a, w = j, j + 2
-                v = self._acc_var[j]
-                q[a, a] = v * h ** 4 / 3.0 / sc[a] ** 2
-                q[a, w] = q[w, a] = v * h ** 3 / 2.0 / (sc[a] * sc[w])
-                q[w, w] = v * h ** 2 / sc[w] ** 2
-            q[4, 4], q[5, 5] = self._walk_var * h
-            self._q, self._q_h = q, h
-        return self._q
-
-    def step(self, x, tp, h):
-        """(x_new, F): the scaled augmented state after ``h`` s and the step's Jacobian."""
-        x_out = np.empty(N_X)
-        f_out = np.empty((N_X, N_X))
-        if not _step_one(x, tp, h, self.substeps, self.gp, self.scale, True, x_out, f_out):
-            raise _diverged(x, self.scale)
-        return x_out, f_out
-
-    def step_many(self, xs, tp, h):
-        """Propagate every row of ``xs`` (sigma points) over ``h`` s in one compiled call."""
-        out = np.empty_like(xs)
-        if not _step_many(xs, tp, h, self.substeps, self.gp, self.scale, out):
-            raise _diverged(xs[0], self.scale)
-        return out
-
-
-def _linear_torque(tau_a, tau_b) -> np.ndarray:
-    return torque_poly(HOLD_IDS["linear"], np.array([tau_a, tau_b], dtype=float), 0)
-
-
-def _diverged(x, scale) -> RuntimeError:
-    return RuntimeError(
-        "augmented filter: the implicit integration step failed (Newton did not converge) at "
-        f"theta = {x[:2] * scale[:2]} rad, c = {math.exp(x[4]):.3g} N s/m, k = {math.exp(x[5]):.3g} N/m; "
-        "the estimate has diverged: check sigma_theta, torque_noise and the torque units (N m), or "
-        "raise substeps")
-
-
-def _hx(x):
-    """Measurement: the two (scaled) angles."""
-    return x[:2]
-
-
-def _fx_single(x, dt, model=None, tp=None):
-    """filterpy's per-sigma-point transition (the subclass propagates all points at once instead)."""
-    return model.step_many(x.reshape(1, N_X), tp, dt)[0]
-
-
-class _GripperEKF(ExtendedKalmanFilter):
-    """filterpy's EKF whose ``predict_x`` (filterpy's documented override point) is the compiled
-    Radau step; it also sets F (exact step Jacobian) and Q (for the step length) for ``predict``."""
-
-    def __init__(self, model: _Model):
-        super().__init__(dim_x=N_X, dim_z=2)
+    def __init__(self, kind: int, model: str, gripper: GripperParams, dt: float, sigma, hold: str,
+                 nsub: int, qa: np.ndarray, qw: np.ndarray, gate: float, trust: float, weights, n_window: int):
+        cls = model_class(model)
+        self.kind = kind
         self.model = model
+        self.model_id = cls.model_id
+        self.nx = N_JAW + cls.n_extra
+        self.np = len(cls.param_names)
+        self.n = self.nx + self.np
+        self.gripper = gripper
+        self.gp = gripper.as_array()
+        self.dt = dt
+        self.sigma = None if sigma is None else np.asarray(sigma, float)
+        self.hold = hold
+        self.hold_id = HOLD_IDS[hold]
+        self.nsub = int(nsub)
+        self.qa = qa
+        self.qw = qw
+        self.gi = np.array([1.0 / gripper.I2 ** 2, 1.0 / gripper.I4 ** 2])
+        self.gate = gate
+        self.trust = trust
+        self.wm, self.wc, self.spread = weights
+        box = DIVERGENCE_BOX[model]
+        self.lo = np.log([box[p][0] for p in cls.param_names])
+        self.hi = np.log([box[p][1] for p in cls.param_names])
+        self.n_window = n_window
+        # state
+        self.started = False
+        self.x = None
+        self.P = None
+        self.sc = None
+        self.ang_max = None
+        self.work = None
+        self.k = 0                       # samples absorbed
+        self.hist_t = np.empty(0)        # the last <= 4 samples (torque polynomial and hold error)
+        self.hist_tau = np.empty((0, 2))
+        self.buf_t: list[float] = []     # samples waiting for the initial window fit
+        self.buf_theta: list[np.ndarray] = []
+        self.buf_tau: list[np.ndarray] = []
+        self.prior_w = None              # the read-outs emitted before the filter starts
+        self.prior_cov = None
+        self.last = (np.full(self.np, np.nan), np.full((self.np, self.np), np.nan), np.full(2, np.nan),
+                     np.full((2, 2), np.nan))
+        self.initialisation: dict = {}
 
-    def predict_x(self, u=0):
-        tp, h = u
-        x_new, self.F = self.model.step(self.x[:, 0], tp, h)
-        self.x = x_new.reshape(N_X, 1)
-        self.Q = self.model.Q(h)
+    def scale(self, sigma: np.ndarray, p: np.ndarray) -> None:
+        """Fix the state scales (sigma and the jaw frequencies; Zener's F_m from k_m)."""
+        sc = default_scale(self.model_id, p, self.gp, angle=1.0)
+        sc[:2] = sigma
+        sc[2] *= sigma[0]
+        sc[3] *= sigma[1]
+        if self.nx > N_JAW:
+            sc[4:] *= float(np.min(sigma))
+        self.sc = sc
+        lim = ANGLE_FACTOR * angle_limit(self.gripper)
+        self.ang_max = lim / sc[:2]
 
-    def update_trust(self, z, max_log_step):
-        """filterpy's ``update`` for H = [I 0], R = I, with the trust region of
-        :func:`_ekf_update` on the parameter gain, in one compiled call (filterpy's generic update
-        costs ~40 us of numpy calls a sample)."""
-        x = np.empty(N_X)
-        P = np.empty((N_X, N_X))
-        K = np.empty((N_X, 2))
-        SI = np.empty((2, 2))
-        _ekf_update(self.x[:, 0], self.P, z, max_log_step, x, P, K, SI)
-        self.y = (z - self.x[:2, 0]).reshape(2, 1)
-        self.K = K
-        self.S = self.P[:2, :2] + self.R
-        self.SI = SI
-        self.x = x.reshape(N_X, 1)
-        self.P = P
-        self.z = z.reshape(2, 1).copy()
-        self.x_post = self.x.copy()
-        self.P_post = self.P.copy()
-        self._log_likelihood = self._likelihood = self._mahalanobis = None
+    def default_torque_noise(self, tau: np.ndarray) -> None:
+        """Unless given: process noise of TORQUE_REL times the torques' RMS (both jaws)."""
+        if self.qa is None:
+            rms = float(np.sqrt(np.mean(np.square(tau)))) if tau.size else 0.0
+            tn = max(TORQUE_REL * rms, 1e-30)
+            self.qa = (tn / np.array([self.gripper.I2, self.gripper.I4])) ** 2
+
+    def start(self, x0: np.ndarray, P0: np.ndarray) -> None:
+        self.x = np.array(x0, float)
+        self.P = np.array(P0, float)
+        self.work = _K.make_work(self.nx, self.np)
+        self.started = True
 
 
-class _GripperUKF(UnscentedKalmanFilter):
-    """filterpy's UKF, with ``predict`` and ``update`` each done in one compiled call.
-
-    Why: filterpy's generic UKF costs ~350 us a sample on this 6-state, 2-measurement problem
-    even with a free fx (profiled: its Python loops over the 13 sigma points in
-    ``sigma_points``, ``compute_process_sigmas`` and ``cross_variance``, plus ~20 small numpy
-    calls), 3.5 times the 100 us a sample that 10 kHz allows. The overrides compute the same
-    quantities by the same formulas (Merwe points from the Cholesky factor, unscented transform
-    with Q, K = Pxz S^-1, P - K S K^T) and set the same attributes, so the object still works
-    with the rest of filterpy (e.g. ``rts_smoother``). The generic ``fx``/``hx`` are kept for it.
-    """
-
-    def __init__(self, model: _Model, points: MerweScaledSigmaPoints, dt: float):
-        super().__init__(dim_x=N_X, dim_z=2, dt=dt, hx=_hx, fx=_fx_single, points=points)
-        self.model = model
-        self._spread = points.alpha ** 2 * (N_X + points.kappa)  # lambda + n
-
-    def prime(self):
-        """Sigma points of the current (x, P), for an update before any predict."""
-        _merwe_sigmas(self.x, self.P, self._spread, self.sigmas_f)
-
-    def predict(self, dt=None, UT=None, fx=None, **fx_args):
-        dt = self._dt if dt is None else dt
-        m = self.model
-        self.Q = m.Q(dt)
-        x = np.empty(N_X)
-        P = np.empty((N_X, N_X))
-        if not _ukf_predict(self.x, self.P, self.Q, self.Wm, self.Wc, self._spread, fx_args["tp"], dt,
-                            m.substeps, m.gp, m.scale, self.sigmas_f, x, P):
-            raise _diverged(self.x, m.scale)
-        self.x, self.P = x, P
-        self.x_prior = x.copy()
-        self.P_prior = P.copy()
-
-    def update(self, z, R=None, UT=None, hx=None, **hx_args):
-        x = np.empty(N_X)
-        P = np.empty((N_X, N_X))
-        K = np.empty((N_X, 2))
-        y = np.empty(2)
-        S = np.empty((2, 2))
-        SI = np.empty((2, 2))
-        _ukf_update(self.x, self.P, self.sigmas_f, self.Wm, self.Wc, z, x, P, K, y, S, SI)
-        self.sigmas_h = self.sigmas_f[:, :2].copy()
-        self.K, self.y, self.S, self.SI = K, y, S, SI
-        self.x, self.P = x, P
-        self.z = np.array(z, float)
-        self.x_post = x.copy()
-        self.P_post = P.copy()
-        self._log_likelihood = self._likelihood = self._mahalanobis = None
+def _diverged(name: str, run: _Run, status: int, t: float, x: np.ndarray) -> DivergedError:
+    names = model_class(run.model).param_names
+    with np.errstate(over="ignore", invalid="ignore"):
+        params = ", ".join(f"{p} = {v:.3g}" for p, v in zip(names, np.exp(x[run.nx:]), strict=True))
+    hint = {
+        _K.ST_STEP: f"raise substeps (now {run.nsub}), check the torque units (N m)",
+        _K.ST_RANGE: "check sigma_theta and the torque hold, or give w0 near the sample's values",
+        _K.ST_JAW: "check the angle and torque units (rad, N m) and the gripper constants",
+    }.get(status, "check sigma_theta, the torque hold and the units (rad, N m)")
+    return DivergedError(f"{name} diverged at t = {t:.6g} s: {_K.STATUS_TEXT.get(status, status)} ({params}); "
+                         f"try: {hint}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -526,244 +228,561 @@ class _GripperUKF(UnscentedKalmanFilter):
 _COMMON_DOC = """
     Parameters
     ----------
-    w0 : (float, float)
-        Prior median (c0 N s/m, k0 N/m). Default (1e-6, 1e-4): the geometric middle of the
-        paper's cases (c 8.4e-11..8.4e-3, k 2.5e-6..2.5e-3).
-    log_std0 : float or (float, float)
-        Prior std of log c and log k (dimensionless). Default 4.0: every paper case lies within
-        about 2.5 sigma of the default w0 (e**(2.5*4) ~ 2e4).
-    sigma_theta : float or (float, float)
-        Std of the white noise on the measured theta2, theta4, rad (one value, or one per jaw).
-        Set it to the sensor's noise; the default 1e-7 rad suits exact or nearly exact angles.
-        The jaw states are scaled by it internally (see the module docstring).
-    torque_noise : float or (float, float)
-        Std of an unmodelled torque on jaw 2 / jaw 4, N m, white, averaged over one sample:
-        process noise on the jaw states for model error. Default 1e-15 N m (1e-5 of the
-        ~1e-10 N m torques): the integrator's own error is far below it.
-    param_walk : float or (float, float)
-        Random-walk intensity of log c and log k, 1/sqrt(s) (var grows by ``param_walk**2`` per
-        second). 0 (default) for a constant sample; e.g. 0.1 to track a tissue change within
-        seconds, at the price of a noisier estimate.
+    model : {'kelvin-voigt', 'hunt-crossley', 'zener'}
+        Tissue model; ``param_names`` follow it. Default Kelvin-Voigt (c N s/m, k N/m).
+    sigma_theta : float or (float, float), optional
+        Std of the white noise on theta2, theta4, rad. Default: the calibration's (maximum
+        likelihood), floored at 1e-9 of the angles' RMS (noise-free records, see ``_sigma``).
+    hold : {'zoh', 'linear', 'cubic'}, optional
+        Torque between samples (as the output-error fit's, :func:`microgrip.integrate.torque_poly`).
+        Default: the calibration's.
+    substeps : int, optional
+        Radau steps per sample interval. Default :func:`microgrip.integrate.default_substeps`
+        (1 at 10 kHz, 5 at 2 kHz).
+    w0 : tuple of float, optional
+        Prior median of the tissue parameters (SI, in ``param_names`` order). Given, the filter
+        starts from it at the first sample (jaws at rest at the first angles); by default it starts
+        from an output-error fit on the first ``init_window`` s.
+    log_std0 : float or tuple of float, optional
+        Prior std of each log parameter (dimensionless). Default: with ``w0``, 4.0 (every paper case
+        within ~2.5 sigma of the default median); else the inflated window-fit covariance.
+    init_window : float
+        Length of the initial output-error window, s (default 0.1). Until its last sample the filter
+        emits its broad prior (it never looks past the samples it was given).
+    prior_inflation : float
+        Factor on the window fit's covariance (state and log parameters) in the prior. Default 100:
+        the filter processes the window again, so its data are used twice, once at 1/100 of their
+        weight: at most 1 % more information than the data hold (0.5 % on a std), and 2.5 % of
+        that on a 4 s record.
+    torque_noise : float or (float, float), optional
+        Std of an unmodelled torque on jaw 2 / jaw 4, N m, white, averaged over one sample: process
+        noise on the jaw states for the integrator's own error. Default: 1e-6 of the torques' RMS
+        over the initial window (the Radau step's local error is ~1e-6 of the signal at one step
+        per sample at 10 kHz, ~2e-16 N m on the paper's records).
+    param_walk : float or tuple of float
+        Random-walk intensity of each log parameter, 1/sqrt(s). 0 (default) for a constant
+        sample; e.g. 0.1 to track a change within seconds, at the price of a noisier estimate.
     rate_std0 : float
-        Prior std of the jaw rates around 0 (jaws at rest), rad/s. Default 1.0.
-    substeps : int
-        Radau steps per sample interval. Default 1 (order 5, L-stable: enough at 10 kHz).
-    torque_interp : {'cubic', 'quadratic', 'linear'}
-        How the torque is taken between samples (only samples are known): the interpolating
-        polynomial through the two samples around the interval and, for 'quadratic'/'cubic', the
-        one/two before. Default 'cubic': the interpolation error is a model error that biases
-        the estimate (see ``microgrip.integrate.torque_poly``); use 'linear' for torques that jump (PRBS, steps).
+        Prior std of the jaw rates (rad/s) when starting from ``w0`` (jaws at rest). Default 1.0.
+    outlier_gate : float or None
+        A normalised innovation beyond it (``sqrt(y^T S^-1 y)``; 5.0 by default, exceeded by chance
+        once in ~3e5 samples) is taken for an unmodelled torque (a torque jump that the hold smears,
+        a kink of the force): that sample's jaw covariance gets the process noise of the smallest
+        extra torque that brings the innovation to the gate, so the jaw state absorbs it rather
+        than the tissue parameters. :attr:`outliers` counts such samples. None: off.
 """
 
 
-_INTERP = {"linear": 1, "quadratic": 2, "cubic": 3}
-
-
 class _Augmented(StateEstimator):
-    """Shared settings, validation, state handling and read-outs of the two filters."""
+    """Shared settings, initialisation, state handling and read-outs of the two filters."""
 
-    def __init__(self, *, w0: tuple[float, float] = (1e-6, 1e-4), log_std0: float | tuple[float, float] = 4.0,
-                 sigma_theta: float | tuple[float, float] = 1e-7, torque_noise: float | tuple[float, float] = 1e-15,
-                 param_walk: float | tuple[float, float] = 0.0, rate_std0: float = 1.0, substeps: int = 1,
-                 torque_interp: str = "cubic") -> None:
+    _kind: ClassVar[int] = _K.EKF
+
+    def __init__(self, *, model: str = "kelvin-voigt", sigma_theta: float | tuple[float, float] | None = None,
+                 hold: str | None = None, substeps: int | None = None, w0: tuple[float, ...] | None = None,
+                 log_std0: float | tuple[float, ...] | None = None, init_window: float = 0.1,
+                 prior_inflation: float = 100.0, torque_noise: float | tuple[float, float] | None = None,
+                 param_walk: float | tuple[float, ...] = 0.0, rate_std0: float = 1.0,
+                 outlier_gate: float | None = 5.0) -> None:
         owner = type(self).__name__
-        w = tuple(_number(f"{owner}.w0", v, positive=True) for v in _check_w0(owner, w0))
-        s_log, self._log_std0 = _pair(f"{owner}.log_std0", log_std0, "log c, log k", positive=True)
-        s_sig, self._sigma = _pair(f"{owner}.sigma_theta", sigma_theta, "rad, jaw 2 and jaw 4", positive=True)
-        s_tn, self._torque_noise = _pair(f"{owner}.torque_noise", torque_noise, "N m, jaw 2 and jaw 4",
-                                         nonneg=True)
-        s_pw, self._param_walk = _pair(f"{owner}.param_walk", param_walk, "1/sqrt(s), log c and log k",
-                                       nonneg=True)
-        rate_std0 = _number(f"{owner}.rate_std0", rate_std0, positive=True)
-        if (isinstance(substeps, bool) or not isinstance(substeps, (int, np.integer))
-                or not 1 <= substeps <= 1000):
-            raise EstimatorError(f"{owner}.substeps must be an integer in 1..1000, got {substeps!r}")
-        if torque_interp not in _INTERP:
-            raise EstimatorError(f"{owner}.torque_interp must be one of {', '.join(map(repr, _INTERP))}, "
-                                 f"got {torque_interp!r}")
-        self._settings = {"w0": w, "log_std0": s_log, "sigma_theta": s_sig, "torque_noise": s_tn,
-                          "param_walk": s_pw, "rate_std0": rate_std0, "substeps": int(substeps),
-                          "torque_interp": torque_interp}
-        self._filter = None
-        self._model: _Model | None = None
+        choice(f"{owner}.model", model, tuple(MODELS))
+        names = model_class(model).param_names
+        n_p = len(names)
+        if sigma_theta is not None:
+            sigma_theta = pair(f"{owner}.sigma_theta", sigma_theta, "rad, jaw 2 and jaw 4", positive=True)
+        if hold is not None:
+            choice(f"{owner}.hold", hold, HOLDS)
+        if substeps is not None:
+            substeps = integer(f"{owner}.substeps", substeps, lo=1, hi=1000)
+        if w0 is not None:
+            if not isinstance(w0, (tuple, list, np.ndarray)) or len(w0) != n_p:
+                raise SettingError(f"{owner}.w0 must hold {n_p} values ({', '.join(names)}, SI), got {show(w0)}")
+            w0 = tuple(number(f"{owner}.w0", v, positive=True) for v in w0)
+            model_class(model).from_array(w0)  # within the model's limits
+        if log_std0 is not None:
+            log_std0, _ = _per_param(f"{owner}.log_std0", log_std0, n_p, ", ".join(names), positive=True)
+        init_window = number(f"{owner}.init_window", init_window, positive=True, unit="s")
+        prior_inflation = number(f"{owner}.prior_inflation", prior_inflation, lo=1.0)
+        if isinstance(torque_noise, (tuple, list, np.ndarray)):
+            torque_noise = pair(f"{owner}.torque_noise", torque_noise, "N m, jaw 2 and jaw 4", nonneg=True)
+        elif torque_noise is not None:
+            torque_noise = number(f"{owner}.torque_noise", torque_noise, nonneg=True, unit="N m")
+        param_walk, _ = _per_param(f"{owner}.param_walk", param_walk, n_p, f"1/sqrt(s), {', '.join(names)}",
+                                   nonneg=True)
+        rate_std0 = number(f"{owner}.rate_std0", rate_std0, positive=True, unit="rad/s")
+        if outlier_gate is not None:
+            outlier_gate = number(f"{owner}.outlier_gate", outlier_gate, lo=1.0)
+        self._settings = {"model": model, "sigma_theta": sigma_theta, "hold": hold, "substeps": substeps, "w0": w0,
+                          "log_std0": log_std0, "init_window": init_window, "prior_inflation": prior_inflation,
+                          "torque_noise": torque_noise, "param_walk": param_walk, "rate_std0": rate_std0,
+                          "outlier_gate": outlier_gate}
+        self._run: _Run | None = None
+        self._innovations: Innovations | None = None
 
-    # -- state --------------------------------------------------------------------------------
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return model_class(self._settings["model"]).param_names
+
+    # -- settings that depend on the filter ---------------------------------------------------
+    def _trust(self) -> float:
+        return math.inf
+
+    def _weights(self, n: int):
+        return np.zeros(1), np.zeros(1), 0.0
+
+    # -- reset --------------------------------------------------------------------------------
     def reset(self, context: Context) -> None:
+        owner = type(self).__name__
         if not isinstance(context, Context):
-            raise EstimatorError(f"reset needs an estimators.Context, got {context!r}")
+            raise SettingError(f"{owner}.reset needs an estimators.Context, got {show(context)}")
         s = self._settings
-        model = _Model(context.gripper, self._sigma, self._torque_noise, self._param_walk, s["substeps"])
-        theta0 = _vector(f"{type(self).__name__}.reset: Context.theta0", context.theta0, 2)
-        x0 = np.concatenate([theta0 / model.scale[:2], [0.0, 0.0], np.log(s["w0"])])
-        p0 = np.diag(np.concatenate([[1.0, 1.0], (s["rate_std0"] / model.scale[2:]) ** 2,
-                                     np.square(self._log_std0)]))
-        self._model = model
-        self._dt = float(context.dt)
-        self._filter = self._build(model, x0, p0)
-        self._t_prev = math.nan
-        self._tau_prev = np.zeros(2)
-        self._tau_hist = ()  # up to two torques before the previous one, oldest first
-        self._h_hist = ()
-        self._order = _INTERP[s["torque_interp"]]
-        self._residual = np.full(2, math.nan)
+        sigma = s["sigma_theta"]
+        if sigma is None:
+            sigma = context.need_calibration(owner, "sigma_theta").sigma_theta
+        hold = s["hold"]
+        if hold is None:
+            hold = context.need_calibration(owner, "hold").hold
+        g = context.gripper
+        nsub = s["substeps"] if s["substeps"] is not None else default_substeps(context.dt, g)
+        qa = None
+        if s["torque_noise"] is not None:
+            tn = np.broadcast_to(np.asarray(s["torque_noise"], float), (2,))
+            qa = (tn / np.array([g.I2, g.I4])) ** 2
+        n_p = len(self.param_names)
+        qw = np.broadcast_to(np.asarray(s["param_walk"], float), (n_p,)) ** 2
+        n_window = max(int(round(s["init_window"] / context.dt)), 4 * (N_JAW + n_p + 1), 10)
+        nx = N_JAW + model_class(s["model"]).n_extra
+        gate = math.inf if s["outlier_gate"] is None else float(s["outlier_gate"])
+        run = _Run(self._kind, s["model"], g, float(context.dt), sigma, hold, nsub, qa, np.array(qw, float), gate,
+                   self._trust(), self._weights(nx + n_p), n_window)
+        broad_w = np.array(s["w0"] if s["w0"] is not None else BROAD_W0[s["model"]], float)
+        broad_std = np.broadcast_to(np.asarray(s["log_std0"] if s["log_std0"] is not None else LOG_STD_MAX, float),
+                                    (n_p,))
+        run.prior_V = np.diag(broad_std ** 2)
+        run.prior_w, run.prior_cov = self._lognormal(np.log(broad_w), run.prior_V)
+        run.last = (run.prior_w.copy(), run.prior_cov.copy(), np.full(2, np.nan), np.full((2, 2), np.nan))
+        self._run = run
+        self._innovations = None
+        self._theta0 = np.array(context.theta0, float)
+        if s["w0"] is not None:
+            self._start_from_w0(np.array(context.theta0, float), broad_w, broad_std, None)
 
-    def _build(self, model: _Model, x0: np.ndarray, p0: np.ndarray):
-        raise NotImplementedError
+    @staticmethod
+    def _lognormal(mu: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(median, covariance) in SI of exp of a Gaussian (mu, V)."""
+        d = np.diag(V)
+        with np.errstate(over="ignore", invalid="ignore"):
+            cov = np.exp(mu[:, None] + mu[None, :] + 0.5 * (d[:, None] + d[None, :])) * np.expm1(V)
+        return np.exp(mu), cov
 
-    def _need_state(self) -> None:
-        if self._filter is None:
-            raise EstimatorError(f"{type(self).__name__}: call reset(context) before using the estimator")
+    def _sigma(self, theta: np.ndarray) -> np.ndarray:
+        """The angle noise std the filter assumes, floored at SIGMA_FLOOR of the angles' RMS.
+
+        Why the floor: the filter scales the angles by sigma and R is the identity, so a noise-free
+        record's zero sigma would mean R = 0 (S singular once the angles are known). At 1e-9 of the
+        signal it stays ~4 decades above the integrator's Newton tolerance (1e-13 relative) and 7
+        above the angles' round-off, so the filter never mistakes those for information; any noise
+        that a sensor or a continuous-time simulation leaves is far above it.
+        """
+        rms = float(np.sqrt(np.mean(np.square(theta)))) if theta.size else 0.0
+        floor = max(SIGMA_FLOOR * rms, 1e-18)
+        return np.maximum(self._run.sigma, floor)
+
+    def _start_from_w0(self, theta0: np.ndarray, w: np.ndarray, log_std: np.ndarray, tau) -> None:
+        run = self._run
+        sigma = self._sigma(theta0.reshape(1, 2))
+        run.scale(sigma, w)
+        x0 = np.concatenate([theta0 / run.sc[:2], np.zeros(run.nx - 2), np.log(w)])
+        p0 = np.concatenate([[1.0, 1.0], (self._settings["rate_std0"] / run.sc[2:4]) ** 2,
+                             np.full(run.nx - N_JAW, 1e4), log_std ** 2])
+        run.start(x0, np.diag(p0))
+        run.initialisation = {"how": "w0", "w0": tuple(w), "log_std0": tuple(log_std)}
+
+    def _initial_prior(self, t: np.ndarray, theta: np.ndarray, tau: np.ndarray) -> None:
+        """Start the filter from an output-error fit of the first window (t, theta, tau).
+
+        The prior: the fit's parameters and initial state, with the joint covariance of
+        (state, log p) from the window's Fisher information (plus the broad prior's), the log
+        parameters' block raised to the fit's reported (sandwich) covariance where that is larger,
+        all times ``prior_inflation``; each log parameter's std capped at :data:`LOG_STD_MAX`.
+        """
+        import pandas as pd
+
+        from microgrip.records import record_from_frame
+
+        from .oe import LOG_BOUNDS, fit_output_error
+
+        run = self._run
+        s = self._settings
+        sigma = self._sigma(theta)
+        names = model_class(run.model).param_names
+        broad_w = np.array(BROAD_W0[run.model], float)
+        rec = None
+        try:
+            rec = record_from_frame(pd.DataFrame({"t": t, "theta2": theta[:, 0], "theta4": theta[:, 1],
+                                                  "tau2": tau[:, 0], "tau4": tau[:, 1]}), gripper=run.gripper,
+                                    source=f"the first {len(t)} samples")
+            fit = fit_output_error(rec, run.gripper, model=run.model, hold=run.hold, sigma_theta=tuple(sigma),
+                                   nsub=run.nsub)
+        except EstimationError as exc:
+            # the window says nothing usable: the broad prior, from the first sample
+            log_std = np.full(run.np, LOG_STD_MAX)
+            self._start_from_w0(theta[0], broad_w, log_std, tau)
+            run.default_torque_noise(tau)
+            run.initialisation = {"how": "broad prior (window fit failed)", "reason": str(exc)}
+            return
+        p = np.asarray(fit.params, float)
+        bounds = LOG_BOUNDS[run.model]
+        p = np.array([np.clip(v, bounds[q][0], bounds[q][1]) for v, q in zip(p, names, strict=True)])
+        run.scale(sigma, p)
+        run.default_torque_noise(tau)
+        nx, n = run.nx, run.n
+        x0 = np.concatenate([np.asarray(fit.x0, float) / run.sc, np.log(p)])
+        # joint Fisher information of (scaled initial state, log p) in the window
+        _, S = simulate_record(fit.x0, rec.tau, run.hold, rec.dt, run.nsub, run.model_id, p, run.gp, run.sc,
+                               want_sens="exact")
+        J = S[:, :2, :] / sigma[None, :, None]           # d(theta / sigma) / d(x0 SI, log p)
+        J[:, :, :nx] *= run.sc[None, None, :]             # ... / d(x0 / sc)
+        Fi = np.einsum("nja,njb->ab", J, J)
+        broad = np.concatenate([[1e4, 1e4], (s["rate_std0"] / run.sc[2:4]) ** 2, np.full(nx - N_JAW, 1e8),
+                                np.full(run.np, LOG_STD_MAX ** 2)])
+        Fi[np.diag_indices(n)] += 1.0 / broad
+        d = np.sqrt(np.diag(Fi))
+        try:
+            Pw = np.linalg.inv(Fi / np.outer(d, d)) / np.outer(d, d)
+        except np.linalg.LinAlgError:
+            Pw = np.diag(broad)
+        Pw = 0.5 * (Pw + Pw.T)
+        # the log parameters' block at least the fit's reported covariance (sandwich: model error)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rep = np.diag(fit.cov) / p ** 2
+            ratio = np.sqrt(np.where(np.isfinite(rep) & (rep > np.diag(Pw)[nx:]), rep / np.diag(Pw)[nx:], 1.0))
+        f = np.concatenate([np.ones(nx), ratio])
+        Pw = Pw * np.outer(f, f)
+        # A log parameter the window cannot tell from zero has a likelihood that is flat
+        # below a "wall" (where its effect becomes visible) and the fit stopped anywhere on the flat
+        # part, often far above the whole record's wall (a short window does not see a slow
+        # spring). Started above the wall, the EKF linearises where the parameter's effect is
+        # large: its variance collapses while the mean descends by ~1 in log per doubling of the
+        # data (Gauss-Newton on exp), and it ends confidently wrong (k of paper case 2 at 150 times
+        # the truth, 1 % std). Started below, it sees a small effect, keeps a wide variance and
+        # climbs as far as the data ask. So: such a parameter starts at the low end of its typical
+        # range (also when the fit is lower: it is as arbitrary there), with the broad prior's std.
+        sw = np.sqrt(np.diag(Pw)[nx:])
+        low = sw > UNDETERMINED
+        typical = np.log([TYPICAL_LOW[run.model][q] for q in names])
+        x0[nx:] = np.where(low, typical, x0[nx:])
+        for j in np.nonzero(low)[0]:  # independent of the rest, at the broad prior's std
+            Pw[nx + j, :] = 0.0
+            Pw[:, nx + j] = 0.0
+            Pw[nx + j, nx + j] = LOG_STD_MAX ** 2 / s["prior_inflation"]
+        P0 = Pw * s["prior_inflation"]
+        # caps: no log parameter less certain than the broad prior
+        sd = np.sqrt(np.diag(P0))
+        f = np.ones(n)
+        f[nx:] = np.minimum(1.0, LOG_STD_MAX / sd[nx:])
+        P0 = P0 * np.outer(f, f)
+        if s["log_std0"] is not None:  # explicit prior std of the log parameters
+            want = np.broadcast_to(np.asarray(s["log_std0"], float), (run.np,))
+            f = np.ones(n)
+            f[nx:] = want / np.sqrt(np.diag(P0)[nx:])
+            P0 = P0 * np.outer(f, f)
+        run.start(x0, P0)
+        run.initialisation = {
+            "how": f"output-error fit of the first {len(t)} samples ({len(t) * run.dt:.3g} s)",
+            "window": len(t), "params": tuple(p), "window_std": tuple(np.sqrt(np.diag(Pw)[nx:]) * p),
+            "prior_log_std": tuple(np.sqrt(np.diag(P0)[nx:])), "prior_median": tuple(np.exp(x0[nx:])),
+            "undetermined": tuple(q for q, u in zip(names, low, strict=True) if u), "x0": tuple(fit.x0),
+            "sigma_theta": tuple(sigma),
+            "converged": fit.converged, "at_bound": fit.at_bound}
+
+    # -- absorbing samples --------------------------------------------------------------------
+    def _need_state(self) -> _Run:
+        if self._run is None:
+            raise SettingError(f"{type(self).__name__}: call reset(context) before using the estimator")
+        return self._run
+
+    def _absorb(self, t: np.ndarray, theta: np.ndarray, tau: np.ndarray):
+        """Absorb samples (validated arrays); returns their read-outs (W, C, E, S) or None if
+        none are wanted (per-sample path: the last row only is kept, in run.last)."""
+        run = self._run
+        n = len(t)
+        p = run.np
+        W = np.empty((n, p))
+        C = np.empty((n, p, p))
+        E = np.full((n, 2), np.nan)
+        SS = np.full((n, 2, 2), np.nan)
+        i = 0
+        if not run.started:
+            # buffer until the window is complete; the prior is the read-out meanwhile
+            take = min(n, run.n_window - len(run.buf_t))
+            for j in range(take):
+                run.buf_t.append(float(t[j]))
+                run.buf_theta.append(theta[j])
+                run.buf_tau.append(tau[j])
+            W[:take] = run.prior_w
+            C[:take] = run.prior_cov
+            i = take
+            if len(run.buf_t) < run.n_window:
+                return W, C, E, SS
+            bt = np.array(run.buf_t)
+            bth = np.array(run.buf_theta)
+            bta = np.array(run.buf_tau)
+            run.buf_t, run.buf_theta, run.buf_tau = [], [], []
+            self._initial_prior(bt, bth, bta)
+            # the window again, through the filter: its last sample's read-out replaces the prior's
+            rows = self._filter(bt, bth, bta, emit_from=len(bt) - 1)
+            W[take - 1], C[take - 1], E[take - 1], SS[take - 1] = (r[0] for r in rows)
+        if i < n:
+            rows = self._filter(t[i:], theta[i:], tau[i:], emit_from=0)
+            W[i:], C[i:], E[i:], SS[i:] = rows
+        return W, C, E, SS
+
+    def _filter(self, t, theta, tau, emit_from: int):
+        """Run the compiled filter over samples (continuing the state); read-outs from ``emit_from``."""
+        run = self._run
+        if run.qa is None:  # started from w0: the first sample's torque sets the default
+            run.default_torque_noise(tau[:1])
+        h = len(run.hist_t)
+        tt = np.concatenate([run.hist_t, t])
+        ta = np.ascontiguousarray(np.concatenate([run.hist_tau, tau]))
+        z = np.empty((len(tt), 2))
+        z[h:] = theta / run.sc[:2]
+        z[:h] = 0.0
+        n = len(t)
+        m = n - emit_from
+        W = np.empty((m, run.np))
+        C = np.empty((m, run.np, run.np))
+        E = np.empty((m, 2))
+        SS = np.empty((m, 2, 2))
+        fail = np.zeros(1, dtype=np.int64)
+        x, P = run.x.copy(), run.P.copy()
+        # sample indices: the history's count as 0.. only while the record's start is in it
+        st = _K.filter_loop(run.kind, x, P, tt, z, ta, h, h + n, h + emit_from, run.hold_id, run.nsub, run.model_id,
+                            run.gp, run.sc, run.qa, run.qw, run.gi, run.gate, run.lo, run.hi, run.ang_max, run.trust,
+                            run.wm, run.wc, run.spread, run.work, W, C, E, SS, fail)
+        if st != _K.ST_OK:
+            i = int(fail[0])
+            raise _diverged(type(self).__name__, run, st, float(tt[i]), x)
+        run.x, run.P = x, P
+        run.k += n
+        keep = min(4, len(tt))
+        run.hist_t = tt[len(tt) - keep:].copy()
+        run.hist_tau = ta[len(ta) - keep:].copy()
+        if m:
+            run.last = (W[-1].copy(), C[-1].copy(), E[-1].copy(), SS[-1].copy())
+        return W, C, E, SS
 
     def update(self, t, theta, tau) -> None:
-        self._need_state()
+        run = self._need_state()
         name = type(self).__name__
         theta = _vector(f"{name}.update: theta", theta, 2)
         tau = _vector(f"{name}.update: tau", tau, 2)
-        t = _number(f"{name}.update: t", t)
-        z = theta / self._model.scale[:2]
-        if math.isnan(self._t_prev):
-            # first sample: no interval to integrate over, only the measurement
-            self._correct(z)
-        else:
-            h = t - self._t_prev
-            if not h > 0.0:
-                raise EstimatorError(f"{name}.update: sample times must increase, got t = {t!r} after "
-                                     f"{self._t_prev!r} s")
-            hist = self._tau_hist
-            hh = self._h_hist
-            r1 = hh[-1] / h if hh else 1.0
-            r2 = hh[0] / h if len(hh) == 2 else 1.0
-            # the interpolating polynomial of degree self._order (lower at the record's start)
-            taus = np.array([*hist, self._tau_prev, tau])
-            self._predict(torque_poly(self._order, taus, len(hist), r1, r2), h)
-            self._correct(z)
-            self._tau_hist = (*hist[-1:], self._tau_prev)
-            self._h_hist = (*hh[-1:], h)
-        self._residual = self._innovation() * self._model.scale[:2]
-        self._t_prev = t
-        self._tau_prev = tau
+        t = number(f"{name}.update: t", t, unit="s")
+        self._check_time(run, np.array([t]))
+        W, C, E, SS = self._absorb(np.array([t]), theta.reshape(1, 2), tau.reshape(1, 2))
+        run.last = (W[0], C[0], E[0], SS[0])
 
-    def _predict(self, tp, h):
-        raise NotImplementedError
+    def _check_time(self, run: _Run, t: np.ndarray) -> None:
+        prev = run.buf_t[-1] if run.buf_t else (run.hist_t[-1] if len(run.hist_t) else -math.inf)
+        d = np.diff(np.concatenate([[prev], t]))
+        if not np.all(d > 0):
+            j = int(np.argmax(~(d > 0)))
+            before = prev if j == 0 else t[j - 1]
+            raise SettingError(f"{type(self).__name__}: sample times must increase, got t = {t[j]!r} after "
+                               f"{before!r} s")
 
-    def _correct(self, z):
-        raise NotImplementedError
+    def run_batch(self, t, theta, tau):
+        """Absorb a whole record in one compiled call (after the initial window); equals looping
+        :meth:`update`. Also sets :attr:`innovations`."""
+        from .base import BatchResult
 
-    def _innovation(self) -> np.ndarray:
-        return np.asarray(self._filter.y, float).ravel()
-
-    def _x(self) -> np.ndarray:
-        return np.asarray(self._filter.x, float).ravel()
+        run = self._need_state()
+        name = type(self).__name__
+        t = np.asarray(t, dtype=float).ravel()
+        theta = np.asarray(theta, dtype=float)
+        tau = np.asarray(tau, dtype=float)
+        n = len(t)
+        if theta.shape != (n, 2) or tau.shape != (n, 2):
+            raise SettingError(f"{name}.run_batch: theta and tau must have shape ({n}, 2), got {theta.shape} and "
+                               f"{tau.shape}")
+        for what, a in (("t", t), ("theta", theta), ("tau", tau)):
+            if not np.isfinite(a).all():
+                raise SettingError(f"{name}.run_batch: {what} must be finite (no NaN or inf)")
+        if n == 0:
+            return BatchResult(np.empty((0, run.np)), np.empty((0, run.np, run.np)), np.empty((0, 2)))
+        self._check_time(run, t)
+        W, C, E, SS = self._absorb(t, theta, tau)
+        run.last = (W[-1].copy(), C[-1].copy(), E[-1].copy(), SS[-1].copy())
+        self._innovations = Innovations(E.copy(), SS, _normalise(E, SS))
+        return BatchResult(W, C, E)
 
     # -- read-outs ----------------------------------------------------------------------------
     @property
     def estimate(self) -> np.ndarray:
-        """(c N s/m, k N/m): exp of the filter's mean of (log c, log k), i.e. the posterior median."""
-        self._need_state()
-        return np.exp(self._x()[4:])
-
-    @property
-    def log_covariance(self) -> np.ndarray:
-        """2x2 covariance of (log c, log k), dimensionless. A copy."""
-        self._need_state()
-        P = np.asarray(self._filter.P, float)[4:, 4:]
-        return 0.5 * (P + P.T)
+        """The tissue parameters (SI, ``param_names`` order): exp of the filter's mean of log p,
+        i.e. the posterior median (the broad prior's until the initial window is complete)."""
+        return self._need_state().last[0].copy()
 
     @property
     def covariance(self) -> np.ndarray:
-        """2x2 covariance of (c, k) in SI units, ``diag(c, k) log_covariance diag(c, k)`` (delta method)."""
-        w = self.estimate
-        with np.errstate(over="ignore"):  # a diverged estimate has an infinite covariance, and says so
-            return self.log_covariance * np.outer(w, w)
+        """Covariance of :attr:`estimate`, SI units squared: that of the log-normal posterior,
+        ``exp(mu_a + mu_b + (V_aa + V_bb) / 2) (exp(V_ab) - 1)`` (V the covariance of log p); the
+        delta method ``diag(p) V diag(p)`` for a small V, and honest (large) for a wide one."""
+        return self._need_state().last[1].copy()
 
     @property
     def residual(self) -> np.ndarray:
-        """Innovation (theta2, theta4) of the last update, rad (NaN before the first)."""
+        """Innovation (theta2, theta4) of the last update, rad (NaN before the filter started)."""
+        return self._need_state().last[2].copy()
+
+    @property
+    def innovation_cov(self) -> np.ndarray:
+        """Predicted covariance S of :attr:`residual`, rad^2 (NaN before the filter started)."""
+        return self._need_state().last[3].copy()
+
+    @property
+    def normalised_residual(self) -> np.ndarray:
+        """``L^-1 residual`` with S = L L^T: ~N(0, I) when the filter is consistent."""
+        r = self._need_state()
+        return _normalise(r.last[2], r.last[3])
+
+    @property
+    def innovations(self) -> Innovations:
+        """The last :meth:`run_batch`'s innovations, S and normalised innovations (rows before the
+        filter started are NaN)."""
         self._need_state()
-        return self._residual.copy()
+        if self._innovations is None:
+            raise SettingError(f"{type(self).__name__}.innovations: no run_batch since reset")
+        return self._innovations
+
+    @property
+    def log_covariance(self) -> np.ndarray:
+        """Covariance of log p (dimensionless). A copy."""
+        run = self._need_state()
+        if not run.started:
+            return run.prior_V.copy()
+        P = run.P[run.nx:, run.nx:]
+        return 0.5 * (P + P.T)
 
     @property
     def jaw_state(self) -> np.ndarray:
-        """Filtered (theta2, theta4 rad, theta2_dot, theta4_dot rad/s)."""
-        self._need_state()
-        return self._x()[:4] * self._model.scale
+        """Filtered (theta2, theta4 rad, theta2_dot, theta4_dot rad/s[, F_m N]) (NaN before the start)."""
+        run = self._need_state()
+        if not run.started:
+            return np.full(N_JAW + model_class(run.model).n_extra, np.nan)
+        return run.x[:run.nx] * run.sc
+
+    @property
+    def outliers(self) -> int:
+        """Samples so far whose innovation exceeded ``outlier_gate`` (see the parameters)."""
+        run = self._need_state()
+        return int(run.work.out[7]) if run.work is not None else 0
+
+    @property
+    def started(self) -> bool:
+        """The filter has started (the initial window is complete, or ``w0`` was given)."""
+        return self._need_state().started
+
+    @property
+    def initialisation(self) -> dict:
+        """How the filter's prior was made (window fit, its parameters and stds, the inflated prior)."""
+        return dict(self._need_state().initialisation)
 
 
 @register("ekf")
 class AugmentedEKF(_Augmented):
-    __doc__ = """Extended Kalman filter on (theta2, theta4, theta2_dot, theta4_dot, log c, log k).
+    __doc__ = """Extended Kalman filter on (jaw state, log tissue parameters).
 
-    ``filterpy.kalman.ExtendedKalmanFilter`` with the compiled Radau IIA step as the prediction and
-    its exact Jacobian as F; measurements are theta2, theta4, torques are known inputs.
+    Prediction by the compiled Radau IIA step with its exact Jacobian as F (``filterpy``'s
+    ``ExtendedKalmanFilter`` formulas, Joseph-form update); angles measured, torques known.
     """ + _COMMON_DOC + """    max_log_step : float or None
-        Trust region of one update in log c and log k (dimensionless). Default 0.5. An update
-        that would move either by more is made with the angle noise variance inflated just
-        enough to stay within it (a Levenberg-style damping): far from the truth the step's
-        linearisation in log c is only valid over a fraction of a decade, and the plain EKF
-        jumps by many decades on the first samples and diverges. None disables it.
+        Trust region of one update in each log parameter (dimensionless). Default 0.5: an update
+        that would move a log parameter by more has the gain's parameter rows scaled down to stay
+        within it (the Joseph form keeps the covariance exact for that gain). Far from the truth
+        the linearisation in log c holds over a fraction of a decade only, and the plain update
+        jumps by decades on the first samples. None disables it (the plain EKF, filterpy's).
     """
+
+    _kind: ClassVar[int] = _K.EKF
 
     def __init__(self, *, max_log_step: float | None = 0.5, **settings) -> None:
         if max_log_step is not None:
-            max_log_step = _number("AugmentedEKF.max_log_step", max_log_step, positive=True)
+            max_log_step = number("AugmentedEKF.max_log_step", max_log_step, positive=True)
         super().__init__(**settings)
         self._settings.update(max_log_step=max_log_step)
 
-    def _build(self, model, x0, p0):
-        f = _GripperEKF(model)
-        f.x = x0.reshape(N_X, 1)
-        f.P = p0
-        f.R = np.eye(2)  # angles scaled by their noise std
-        f.Q = model.Q(self._dt)
-        return f
-
-    def _predict(self, tp, h):
-        self._filter.predict(u=(tp, h))
-
-    def _correct(self, z):
+    def _trust(self) -> float:
         r = self._settings["max_log_step"]
-        self._filter.update_trust(z, math.inf if r is None else r)
+        return math.inf if r is None else float(r)
 
 
 @register("ukf")
 class AugmentedUKF(_Augmented):
-    __doc__ = """Unscented Kalman filter on (theta2, theta4, theta2_dot, theta4_dot, log c, log k).
+    __doc__ = """Unscented Kalman filter on (jaw state, log tissue parameters).
 
-    ``filterpy.kalman.UnscentedKalmanFilter`` with ``MerweScaledSigmaPoints``; every sigma point is
-    propagated by the same compiled Radau IIA step as the EKF's.
+    Merwe scaled sigma points (``filterpy``'s ``UnscentedKalmanFilter`` formulas), each propagated
+    by the compiled Radau IIA step (no sensitivities; the mean's Newton matrices shared).
     """ + _COMMON_DOC + """    alpha, beta, kappa : float
-        Merwe sigma-point parameters. Defaults 1.0, 2.0, 0.0: the points sit sqrt(6) sigma from
+        Merwe sigma-point parameters. Defaults 1.0, 2.0, 0.0: the points sit sqrt(N) sigma from
         the mean, so they see the curvature in log c, and every covariance weight is >= 0 (the
         predicted covariance stays positive semi-definite; alpha < 1 makes the central weight
-        negative). With the default prior the points span c ~ 6e-11..2e-2 N s/m at the start,
-        which the L-stable integrator handles.
+        negative).
     """
 
-    def __init__(self, *, alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0, **settings) -> None:
-        alpha = _number("AugmentedUKF.alpha", alpha, positive=True)
+    _kind: ClassVar[int] = _K.UKF
+
+    def __init__(self, *, alpha: float = 1.0, beta: float = 2.0, kappa: float | None = None, **settings) -> None:
+        alpha = number("AugmentedUKF.alpha", alpha, positive=True)
         if alpha > 1.0:
-            raise EstimatorError(f"AugmentedUKF.alpha must be in (0, 1], got {alpha!r}")
-        beta = _number("AugmentedUKF.beta", beta, nonneg=True)
-        kappa = _number("AugmentedUKF.kappa", kappa)
-        if alpha ** 2 * (N_X + kappa) <= 0:
-            raise EstimatorError(f"AugmentedUKF: alpha**2 * (6 + kappa) must be > 0, got alpha={alpha!r}, "
-                                 f"kappa={kappa!r}")
+            raise SettingError(f"AugmentedUKF.alpha must be in (0, 1], got {alpha!r}")
+        beta = number("AugmentedUKF.beta", beta, nonneg=True)
+        if kappa is not None:
+            kappa = number("AugmentedUKF.kappa", kappa)
         super().__init__(**settings)
+        nx = N_JAW + model_class(self._settings["model"]).n_extra
+        n = nx + len(self.param_names)
+        k = 3.0 - n if kappa is None else kappa
+        if alpha ** 2 * (n + k) <= 0:
+            raise SettingError(f"AugmentedUKF: alpha**2 * ({n} + kappa) must be > 0, got alpha={alpha!r}, "
+                               f"kappa={k!r}")
         self._settings.update(alpha=alpha, beta=beta, kappa=kappa)
 
-    def _build(self, model, x0, p0):
+    def _weights(self, n: int):
+        """filterpy's MerweScaledSigmaPoints weights (Wm, Wc) and lambda + n."""
         s = self._settings
-        points = MerweScaledSigmaPoints(N_X, s["alpha"], s["beta"], s["kappa"])
-        f = _GripperUKF(model, points, self._dt)
-        f.x = x0.copy()
-        f.P = p0
-        f.R = np.eye(2)
-        f.Q = model.Q(self._dt)
-        f.prime()  # the first update() comes before any predict()
-        return f
+        a, b, k = s["alpha"], s["beta"], s["kappa"]
+        k = 3.0 - n if k is None else k
+        lam = a ** 2 * (n + k) - n
+        c = 0.5 / (n + lam)
+        wc = np.full(2 * n + 1, c)
+        wm = np.full(2 * n + 1, c)
+        wc[0] = lam / (n + lam) + (1 - a ** 2 + b)
+        wm[0] = lam / (n + lam)
+        return wm, wc, n + lam
 
-    def _predict(self, tp, h):
-        self._filter.predict(dt=h, tp=tp)
 
-    def _correct(self, z):
-        self._filter.update(z)
+# ---------------------------------------------------------------------------------------------
+# A single prediction step, for tests and studies
+# ---------------------------------------------------------------------------------------------
+def radau_step(state, tau_a, tau_b, h, tissue_log, gripper: GripperParams | None = None, *,
+               scale=(1.0, 1.0, 1.0, 1.0), substeps: int = 1, jacobian: bool = False, model: str = "kelvin-voigt"):
+    """One EKF prediction of the mean (and its Jacobian F), torque linear from tau_a to tau_b.
+
+    ``state`` (nx,) scaled jaw state ``x / scale``; ``tissue_log`` (np,) log parameters. Returns
+    the new scaled augmented state (N,), and F (N, N) with ``jacobian``. Raises SolverError if the
+    step fails even with more substeps.
+    """
+    from microgrip.errors import SolverError
+
+    cls = model_class(model)
+    gp = (gripper or GripperParams()).as_array()
+    x = np.concatenate([np.asarray(state, float).ravel(), np.asarray(tissue_log, float).ravel()])
+    nx = N_JAW + cls.n_extra
+    tp = torque_poly(HOLD_IDS["linear"], np.array([tau_a, tau_b], dtype=float), 0)
+    F = np.empty((len(x), len(x)))
+    wk = _K.make_work(nx, len(cls.param_names))
+    st = _K.ekf_transition(x, tp, float(h), int(substeps), cls.model_id, gp, np.asarray(scale, float), wk, F)
+    if st != _K.ST_OK:
+        raise SolverError("radau_step: the Newton iteration of the implicit step did not converge")
+    return (x, F) if jacobian else x

@@ -10,6 +10,7 @@ import scipy.integrate
 from estimators import create
 from estimators.augmented import AugmentedEKF, AugmentedUKF, radau_step
 from estimators.base import Context, EstimatorError
+from microgrip.calibrate import Calibration
 from microgrip.controller import OpenLoop
 from microgrip.dynamics import accelerations_core
 from microgrip.measure import Noise
@@ -26,11 +27,21 @@ STATES = ["theta2_true", "theta4_true", "theta2_dot_true", "theta4_dot_true"]
 SCALE = np.array([1e-6, 1e-6, 4.9e-3, 4.9e-3])
 
 
+def context(df, sigma=None):
+    """The run's context, calibrated as the runner would: the true noise std (or, for exact angles,
+    the filters' floor), the analog torque's cubic hold."""
+    th = df[["theta2", "theta4"]].to_numpy()
+    if sigma is None:
+        sigma = noise_std(df) if "theta2_true" in df and np.any(df.theta2 != df.theta2_true) else (0.0, 0.0)
+    cal = Calibration(sigma_theta=sigma, hold="cubic", rate=10_000.0)
+    return Context(gripper=G, dt=1e-4, theta0=(th[0, 0], th[0, 1]), calibration=cal)
+
+
 def feed(est, df, n=None):
     th = df[["theta2", "theta4"]].to_numpy()
     tau = df[["tau2", "tau4"]].to_numpy()
     t = df["t"].to_numpy()
-    est.reset(Context(gripper=G, dt=1e-4, theta0=(th[0, 0], th[0, 1])))
+    est.reset(context(df))
     for i in range(len(t) if n is None else n):
         est.update(t[i], th[i].copy(), tau[i].copy())
     return est
@@ -148,10 +159,14 @@ def test_ekf_and_ukf_agree_within_uncertainty(noisy_runs):
     np.testing.assert_allclose(np.diag(e.log_covariance), np.diag(u.log_covariance), rtol=0.5)
 
 
-def test_covariance_is_delta_method_of_log_covariance(noisy_runs):
+def test_covariance_is_lognormal_of_log_covariance(noisy_runs):
+    # the filters estimate log p: the SI covariance is the log-normal one, ~ the delta method when narrow
     est = noisy_runs["ukf"]
-    w = est.estimate
-    np.testing.assert_allclose(est.covariance, np.diag(w) @ est.log_covariance @ np.diag(w), rtol=1e-12)
+    w, V = est.estimate, est.log_covariance
+    d = np.diag(V)
+    lognormal = np.outer(w, w) * np.exp(0.5 * (d[:, None] + d[None, :])) * np.expm1(V)
+    np.testing.assert_allclose(est.covariance, lognormal, rtol=1e-9)
+    np.testing.assert_allclose(est.covariance, np.diag(w) @ V @ np.diag(w), rtol=1e-3)
     assert est.covariance.shape == (2, 2) and np.allclose(est.covariance, est.covariance.T)
 
 
@@ -172,7 +187,7 @@ def test_registered_and_configurable():
     ({"torque_noise": -1.0}, "torque_noise"),
     ({"param_walk": "x"}, "param_walk"),
     ({"substeps": 0}, "substeps"),
-    ({"torque_interp": "spline"}, "torque_interp"),
+    ({"hold": "spline"}, "hold"),
     ({"rate_std0": 0}, "rate_std0"),
 ])
 @pytest.mark.parametrize("cls", [AugmentedEKF, AugmentedUKF])
@@ -195,7 +210,9 @@ def test_state_handling(cls, clean):
     est = cls()
     with pytest.raises(EstimatorError, match="reset"):
         est.estimate  # noqa: B018
-    est.reset(Context(gripper=G, dt=1e-4))
+    with pytest.raises(EstimatorError, match="calibrat"):
+        est.reset(Context(gripper=G, dt=1e-4))  # sigma_theta and hold from nowhere: refused, not preset
+    est.reset(context(clean))
     assert np.isnan(est.residual).all()
     w = est.estimate
     w[:] = 0.0
@@ -225,11 +242,13 @@ def test_pickle_mid_run_continues_identically(cls, clean):
 
 
 @pytest.mark.parametrize("cls", [AugmentedEKF, AugmentedUKF])
-def test_process_noise_is_applied(cls, clean):
+def test_process_noise_is_applied(cls, noisy):
     # the random walk on (log c, log k) keeps the parameter covariance from collapsing
-    still = feed(cls(), clean, n=400).log_covariance
-    walk = feed(cls(param_walk=(0.5, 0.5)), clean, n=400).log_covariance
+    start = {"w0": (2 * TISSUE.c, 0.5 * TISSUE.k), "log_std0": 1.0}  # started at once: 400 samples filtered
+    still = feed(cls(**start), noisy, n=400).log_covariance
+    walk = feed(cls(param_walk=(0.5, 0.5), **start), noisy, n=400).log_covariance
+    assert np.all(np.diag(still) < 1e-2)  # the data did reach the parameters
     assert np.all(np.diag(walk) > 1.5 * np.diag(still))
     # unmodelled torque on the jaws loosens the fit of the angles: larger parameter uncertainty
-    loose = feed(cls(torque_noise=1e-12), clean, n=400).log_covariance
+    loose = feed(cls(torque_noise=1e-12, **start), noisy, n=400).log_covariance
     assert np.all(np.diag(loose) > 1.5 * np.diag(still))
