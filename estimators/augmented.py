@@ -20,8 +20,11 @@ O(1)) and on log p (positive by construction; one prior std covers decades).
 
 Defaults come from the record (no tuning): ``sigma_theta``, ``hold`` from the run's
 :class:`~microgrip.calibrate.Calibration`, ``substeps`` from :func:`microgrip.integrate.default_substeps`,
-and the initial estimate from an output-error fit on the first ``init_window`` seconds
-(:func:`estimators.oe.fit_output_error`): see :class:`AugmentedEKF` and ``_initial_prior``.
+and the initial estimate from the calibration's first estimate (``initial``, ``initial_cov``,
+``initial_state``: the output-error fit of the record that :func:`estimators.calibration.calibrate`
+makes), its covariance inflated ``prior_inflation`` times; a calibration without one (the noise
+floor only) falls back to an output-error fit on the first ``init_window`` seconds
+(:func:`estimators.oe.fit_output_error`): see ``_start_from_calibration`` and ``_initial_prior``.
 
 State and speed: the filters own their state as plain arrays and run compiled
 (numba, :mod:`estimators._augmented_kernels`): ``run_batch`` is one compiled call over the
@@ -83,6 +86,15 @@ UNDETERMINED = 1.0 / 3.0
 #: the issue's grid (c 1e-11..1e-2 N s/m, k 1e-6..1e-2 N/m; the paper's cases lie inside).
 TYPICAL_LOW = {"kelvin-voigt": {"c": 1e-11, "k": 1e-6}, "hunt-crossley": {"k": 1e-2, "b": 1.0, "n": 1.0},
                "zener": {"k_e": 1e-6, "k_m": 1e-6, "c_m": 1e-11}}
+
+
+class _FirstEstimate(NamedTuple):
+    """The calibration's first estimate, as the filter keeps it (SI)."""
+
+    initial: tuple[float, ...]
+    initial_cov: np.ndarray | None
+    initial_state: tuple[float, ...] | None
+    how: str
 
 
 class Innovations(NamedTuple):
@@ -242,13 +254,15 @@ _COMMON_DOC = """
     w0 : tuple of float, optional
         Prior median of the tissue parameters (SI, in ``param_names`` order). Given, the filter
         starts from it at the first sample (jaws at rest at the first angles); by default it starts
-        from an output-error fit on the first ``init_window`` s.
+        from the calibration's first estimate (``Calibration.initial``, ``initial_cov``,
+        ``initial_state``), or, without one, from an output-error fit on the first ``init_window`` s.
     log_std0 : float or tuple of float, optional
         Prior std of each log parameter (dimensionless). Default: with ``w0``, 4.0 (every paper case
         within ~2.5 sigma of the default median); else the inflated window-fit covariance.
     init_window : float
-        Length of the initial output-error window, s (default 0.1). Until its last sample the filter
-        emits its broad prior (it never looks past the samples it was given).
+        Length of the initial window, s (default 0.1): its angles set the noise floor and its torques
+        the default torque noise (and, without a first estimate in the calibration, it is fitted).
+        Until its last sample the filter emits its prior (the calibration's estimate, else broad).
     prior_inflation : float
         Factor on the window fit's covariance (state and log parameters) in the prior. Default 100:
         the filter processes the window again, so its data are used twice, once at 1/100 of their
@@ -363,9 +377,21 @@ class _Augmented(StateEstimator):
         run.last = (run.prior_w.copy(), run.prior_cov.copy(), np.full(2, np.nan), np.full((2, 2), np.nan))
         self._run = run
         self._innovations = None
+        self._calibration = None
         self._theta0 = np.array(context.theta0, float)
         if s["w0"] is not None:
             self._start_from_w0(np.array(context.theta0, float), broad_w, broad_std, None)
+        elif self._usable_initial(context.calibration):
+            # started from the calibration at the first window's end (its noise floor and torque
+            # level set the scales and the process noise, as for the window fit); its prior meanwhile
+            cal = context.calibration  # (a Calibration's ``how`` is a mapping proxy: not picklable)
+            self._calibration = _FirstEstimate(cal.initial, None if cal.initial_cov is None else
+                                               np.array(cal.initial_cov), cal.initial_state,
+                                               cal.how.get("initial", "given"))
+            logp, V, _, _ = self._calibration_prior(self._calibration)
+            run.prior_V = V
+            run.prior_w, run.prior_cov = self._lognormal(logp, V)
+            run.last = (run.prior_w.copy(), run.prior_cov.copy(), np.full(2, np.nan), np.full((2, 2), np.nan))
 
     @staticmethod
     def _lognormal(mu: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -398,6 +424,73 @@ class _Augmented(StateEstimator):
         run.start(x0, np.diag(p0))
         run.initialisation = {"how": "w0", "w0": tuple(w), "log_std0": tuple(log_std)}
 
+    def _usable_initial(self, cal) -> bool:
+        """The calibration carries a first estimate of this filter's model (positive, finite)."""
+        if cal is None or cal.initial is None or cal.model != self._settings["model"]:
+            return False
+        w = np.asarray(cal.initial, float)
+        return w.shape == (len(self.param_names),) and bool(np.all(np.isfinite(w) & (w > 0)))
+
+    def _calibration_prior(self, cal):
+        """(log p median, its covariance V, the clipped fit p, undetermined mask) from the calibration
+        (see ``_start_from_calibration``)."""
+        run = self._run
+        s = self._settings
+        from .oe import LOG_BOUNDS
+
+        names = self.param_names
+        bounds = LOG_BOUNDS[run.model]
+        p = np.array([np.clip(v, bounds[q][0], bounds[q][1]) for v, q in zip(cal.initial, names, strict=True)])
+        V = np.full((run.np, run.np), np.nan)
+        if cal.initial_cov is not None and np.shape(cal.initial_cov) == (run.np, run.np):
+            V = np.asarray(cal.initial_cov, float) / np.outer(p, p)
+        sd = np.sqrt(np.abs(np.diag(V)))
+        low = ~np.isfinite(sd) | (sd > UNDETERMINED)
+        ok = ~low
+        V = np.where(np.outer(ok, ok), V, 0.0) * s["prior_inflation"]
+        typical = np.log([TYPICAL_LOW[run.model][q] for q in names])
+        logp = np.where(low, typical, np.log(p))
+        V[np.diag_indices(run.np)] = np.where(low, LOG_STD_MAX ** 2, np.minimum(np.diag(V), LOG_STD_MAX ** 2))
+        if s["log_std0"] is not None:
+            want = np.broadcast_to(np.asarray(s["log_std0"], float), (run.np,))
+            f = want / np.sqrt(np.diag(V))
+            V = V * np.outer(f, f)
+        return logp, 0.5 * (V + V.T), p, low
+
+    def _start_from_calibration(self, theta: np.ndarray, tau: np.ndarray, cal) -> None:
+        """Start at the first sample of the window (theta, tau) from the calibration's first estimate:
+        the default when the calibration has one of this model.
+
+        Median: ``cal.initial`` (the output-error fit of the record), jaw state ``cal.initial_state``
+        (else at rest at the first angles). Covariance of log p: ``cal.initial_cov`` in log units
+        times ``prior_inflation`` (the filter sees the fit's data again: at 1/100 of their weight,
+        0.5 % on a std), each std capped at :data:`LOG_STD_MAX`; a parameter the fit does not
+        determine (log std above :data:`UNDETERMINED`, or no finite covariance) starts at the low
+        end of its typical range with the broad std (why: see ``_initial_prior``). The jaw state:
+        the angles within the noise, the rates within ``rate_std0``, both times the inflation. The
+        window sets the noise floor (``_sigma``) and the default torque noise, as for the window fit.
+        """
+        run = self._run
+        s = self._settings
+        names = self.param_names
+        logp, V, p, low = self._calibration_prior(cal)
+        sigma = self._sigma(theta)
+        run.scale(sigma, np.exp(logp))
+        run.default_torque_noise(tau)
+        x0 = np.concatenate([theta[0], np.zeros(run.nx - 2)])
+        if cal.initial_state is not None and len(cal.initial_state) == run.nx:
+            x0 = np.asarray(cal.initial_state, float)
+        P0 = np.zeros((run.n, run.n))
+        P0[:run.nx, :run.nx] = np.diag(np.concatenate([[1.0, 1.0], (s["rate_std0"] / run.sc[2:4]) ** 2,
+                                                       np.full(run.nx - N_JAW, 1e4)]) * s["prior_inflation"])
+        P0[run.nx:, run.nx:] = V
+        run.start(np.concatenate([x0 / run.sc, logp]), P0)
+        run.initialisation = {
+            "how": f"the calibration's first estimate ({cal.how})",
+            "params": tuple(p), "prior_median": tuple(np.exp(logp)), "prior_log_std": tuple(np.sqrt(np.diag(V))),
+            "undetermined": tuple(q for q, u in zip(names, low, strict=True) if u), "x0": tuple(x0),
+            "sigma_theta": tuple(sigma)}
+
     def _initial_prior(self, t: np.ndarray, theta: np.ndarray, tau: np.ndarray) -> None:
         """Start the filter from an output-error fit of the first window (t, theta, tau).
 
@@ -414,6 +507,9 @@ class _Augmented(StateEstimator):
 
         run = self._run
         s = self._settings
+        if self._calibration is not None:
+            self._start_from_calibration(theta, tau, self._calibration)
+            return
         sigma = self._sigma(theta)
         names = model_class(run.model).param_names
         broad_w = np.array(BROAD_W0[run.model], float)

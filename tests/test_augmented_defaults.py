@@ -1,0 +1,98 @@
+"""The EKF/UKF with their defaults: started from the calibration, honest sigmas, divergence is a DivergedError.
+
+Short (0.5 s) noisy open-loop and closed-loop records: the figures of issue 7 on 4 s records are
+``benchmarks/bench_augmented.py accuracy``; here the same properties, fast.
+"""
+
+import numpy as np
+import pytest
+
+from benchmarks._filter_records import make_record
+from estimators import create
+from estimators.augmented import LOG_STD_MAX
+from estimators.base import Context
+from estimators.calibration import calibrate
+from estimators.runner import run
+from microgrip.calibrate import Calibration
+from microgrip.errors import DivergedError
+from microgrip.params import GripperParams, Tissue
+
+TISSUE = Tissue(1e-6, 4e-5)  # soft: k of the order of the issue's "k = 3.7e-22 +- 8.5e-22 for 4e-5"
+TRUTH = np.array([TISSUE.c, TISSUE.k])
+
+
+@pytest.fixture(scope="module", params=["open", "grip"])
+def calibrated(request):
+    rec = make_record(request.param, TISSUE, 10_000.0, 0.5, 40.0, seed=11)
+    return rec, calibrate(rec, hold="cubic")
+
+
+@pytest.fixture(scope="module")
+def runs(calibrated):
+    rec, cal = calibrated
+    out = {}
+    for name in ("ekf", "ukf"):
+        est = create(name)
+        hist = run(est, rec, calibration=cal, bound=True)
+        out[name] = est, hist
+    return out
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_default_start_is_the_calibrations_estimate(name, calibrated, runs):
+    rec, cal = calibrated
+    est, hist = runs[name]
+    ini = est.initialisation
+    assert ini["how"].startswith("the calibration's first estimate")
+    np.testing.assert_allclose(ini["params"], cal.initial, rtol=1e-12)
+    # the prior: the fit's covariance in log units, inflated 100 times (capped at the broad std)
+    want = np.minimum(np.sqrt(np.diag(cal.initial_cov)) / np.asarray(cal.initial) * 10.0, LOG_STD_MAX)
+    np.testing.assert_allclose(ini["prior_log_std"], want, rtol=1e-9)
+    # before the first window completes, the read-out is that prior's median, never a preset
+    np.testing.assert_allclose(hist[["c", "k"]].iloc[0].to_numpy(), cal.initial, rtol=1e-12)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_sigma_is_honest_and_near_the_crlb(name, runs):
+    est, hist = runs[name]
+    w = est.estimate
+    sd = np.sqrt(np.diag(est.covariance))          # the filter's own, not the runner's floored std
+    crlb = hist[["c_crlb", "k_crlb"]].iloc[-1].to_numpy()
+    assert np.all(hist[["c", "k"]].to_numpy() > 0)  # log-parametrised: never a negative or 1e-22 stiffness
+    assert np.all(np.abs(w - TRUTH) <= 3 * sd), (w, sd)
+    assert np.all((0.7 * crlb <= sd) & (sd <= 1.5 * crlb)), (sd, crlb)  # efficient, not overconfident
+
+
+def test_ekf_and_ukf_agree(runs):
+    (e, _), (u, _) = runs["ekf"], runs["ukf"]
+    sd = np.sqrt(np.diag(e.covariance))
+    assert np.all(np.abs(e.estimate - u.estimate) <= 0.2 * sd)
+    np.testing.assert_allclose(np.diag(u.covariance), np.diag(e.covariance), rtol=0.1)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_wrong_units_never_end_in_a_traceback(name, calibrated):
+    """Torques in uN m taken for N m: a DivergedError of one line with a hint, or (the outlier gate
+    absorbing the misfit into the jaw state) finite, positive estimates with the misfit flagged."""
+    rec, cal = calibrated
+    est = create(name)
+    est.reset(Context(GripperParams(), rec.dt, tuple(rec.theta[0]), cal))
+    try:
+        est.run_batch(rec.t, rec.theta, rec.tau * 1e6)
+    except DivergedError as exc:
+        msg = str(exc)
+        assert "\n" not in msg and "try:" in msg and "diverged at t =" in msg
+        return
+    assert np.all(np.isfinite(est.estimate) & (est.estimate > 0))
+    assert est.outliers > 100  # the innovations said the model does not fit
+
+
+def test_calibration_without_first_estimate_falls_back_to_the_window_fit(calibrated):
+    rec, cal = calibrated
+    bare = Calibration(sigma_theta=cal.sigma_theta, hold=cal.hold, rate=cal.rate)
+    est = create("ekf")
+    est.reset(Context(GripperParams(), rec.dt, tuple(rec.theta[0]), bare))
+    est.run_batch(rec.t, rec.theta, rec.tau)
+    assert est.initialisation["how"].startswith("output-error fit of the first")
+    sd = np.sqrt(np.diag(est.covariance))
+    assert np.all(np.abs(est.estimate - TRUTH) <= 3 * sd)
