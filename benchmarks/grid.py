@@ -58,14 +58,9 @@ from typing import Any
 
 import numpy as np
 
-try:  # Python >= 3.11
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
-
 from microgrip.controller import OpenLoop, SafeGrip
-from microgrip.errors import InputError, SettingError
-from microgrip.params import PAPER_CASES, GripperParams, Tissue, TissueSchedule
+from microgrip.errors import MicrogripError, SettingError
+from microgrip.params import PAPER_CASES, GripperParams, Tissue, TissueSchedule, read_toml
 from microgrip.signals import Multisine
 from microgrip.validation import choice, flag, integer, number, show
 
@@ -570,14 +565,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
         Unknown keys, invalid values (the message starts with the file's name).
     """
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such grid file") from None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read the grid file ({exc.strerror or exc})") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml(path, "grid file")
     _check_keys(path, "the file", data, {"grid", "sample", "scenario", "estimator"})
     changes: dict[str, Any] = {}
     table = data.get("grid", {})
@@ -589,6 +577,9 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                 raise SettingError(f"{path}: [grid] {key} must be a list, got {value!r}")
             value = tuple(value)
         changes[attr] = value
+    for key in ("sample", "scenario", "estimator"):
+        if key in data and not (isinstance(data[key], list) and all(isinstance(e, dict) for e in data[key])):
+            raise SettingError(f"{path}: {key} must be an array of tables ([[{key}]] entries), got {show(data[key])}")
     try:
         if "sample" in data:
             extra = []
@@ -607,6 +598,9 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                     raise SettingError(f"{path}: [[scenario]] #{i + 1} needs a name")
                 kw = dict(s)
                 if "switch" in kw:
+                    if not isinstance(kw["switch"], list):
+                        raise SettingError(f"{path}: [[scenario]] {s['name']!r}: switch must be two factors [c, k], "
+                                        f"got {show(kw['switch'])}")
                     kw["switch"] = tuple(kw["switch"])
                 if "mismatch" in kw:
                     if not isinstance(kw["mismatch"], dict):
@@ -622,6 +616,7 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                 _check_keys(path, f"[[estimator]] #{i + 1}", e, allowed)
                 if "name" not in e:
                     raise SettingError(f"{path}: [[estimator]] #{i + 1} needs a name (a registered estimator)")
+                _registered(e["name"])
                 kw = dict(e)
                 settings = kw.get("settings", {})
                 if not isinstance(settings, dict):
@@ -631,10 +626,46 @@ def load_grid(path: str | Path, base: Grid) -> Grid:
                 specs[spec.label] = spec
             changes["tuning"] = tuple(specs.values())
         grid = replace(base, **changes)
+        _check_runs(grid)
     except TypeError as exc:
         raise SettingError(f"{path}: {exc}") from None
-    except SettingError as exc:
+    except (SettingError, ValueError) as exc:  # and what a value of the wrong shape raises
         if str(exc).startswith(f"{path}:"):
             raise
         raise SettingError(f"{path}: {exc}") from None
     return grid
+
+
+def _registered(name) -> None:
+    import estimators
+
+    estimators.get(name)  # an unknown name is one line listing the registered ones
+
+
+def _check_runs(grid: Grid) -> None:
+    """What the sweep will simulate is checked when the file is read, not in a worker: every tissue
+    (each paper and user sample, the corners of the random tissues' ranges, each switched to its
+    second value) within :class:`~microgrip.params.Tissue`'s limits, every believed gripper valid,
+    and the sampling a record must have (:func:`microgrip.records.check_sampling`)."""
+    from microgrip.records import MAX_SAMPLES, check_sampling, n_samples
+
+    check_sampling(n_samples(grid.duration, grid.rate), grid.rate, GripperParams(),
+                   where=f"duration_s = {grid.duration:g} at rate_hz = {grid.rate:g}",
+                   error=SettingError, fix_n=": change duration_s or rate_hz", fix_rate=": raise rate_hz",
+                   max_n=MAX_SAMPLES)
+    tissues = [(f"paper-{i}", PAPER_CASES[i].c, PAPER_CASES[i].k) for i in grid.paper_cases]
+    tissues += [(s.name, s.c, s.k) for s in grid.extra_samples]
+    if grid.n_random:
+        tissues += [(f"random ({name})", c, k) for name, c, k in
+                    (("c_range, k_range high", grid.c_range[1], grid.k_range[1]),
+                     ("c_range, k_range low", grid.c_range[0], grid.k_range[0]))]
+    for sc in grid.selected_scenarios():
+        sc.believed_gripper(GripperParams())
+        for name, c, k in tissues:
+            try:
+                Tissue(c=float(c), k=float(k))
+                if sc.switch is not None:
+                    Tissue(c=float(c) * sc.switch[0], k=float(k) * sc.switch[1])
+            except MicrogripError as exc:
+                raise SettingError(f"sample {name!r}" + (f" in scenario {sc.name!r}" if sc.switch else "")
+                                + f": {exc}") from None
