@@ -713,6 +713,23 @@ class _Augmented(StateEstimator):
         self._innovations = Innovations(E.copy(), SS, _normalise(E, SS))
         return BatchResult(W, C, E)
 
+    def reopen(self) -> None:
+        """Re-open the covariance of the log parameters to the prior's (the calibration's inflated
+        one, or the broad prior), keeping the estimate and the jaw state (after a detected change,
+        :mod:`estimators.detect`); their correlation with the jaw state is dropped."""
+        run = self._need_state()
+        if not run.started:
+            return  # still on the prior
+        nx = run.nx
+        P = run.P.copy()
+        P[nx:, :] = 0.0
+        P[:, nx:] = 0.0
+        P[nx:, nx:] = run.prior_V
+        run.P = P
+        w = np.exp(run.x[nx:])
+        cov = self._lognormal(run.x[nx:], run.prior_V)[1]
+        run.last = (w, cov, run.last[2].copy(), run.last[3].copy())
+
     # -- read-outs ----------------------------------------------------------------------------
     @property
     def estimate(self) -> np.ndarray:
