@@ -25,7 +25,7 @@ Usage::
 
     python benchmarks/bench_augmented.py speed [--samples 40000] [--repeat 3] [--out speed.csv]
     python benchmarks/bench_augmented.py accuracy [--kinds open,grip,digital] [--rates 10000,2000]
-        [--snr 40] [--seeds 20] [--tissues paper] [--duration 4] [--hold known] [--out runs.csv]
+        [--snr 40] [--seeds 20] [--tissues realistic,case1,case2,case3] [--duration 4] [--hold known] [--out runs.csv]
         [--summary summary.csv]
     python benchmarks/bench_augmented.py grid [--n-tissues 8] [--snrs 30,40,60,clean] [--seeds 1]
         [--duration 1] [--out grid.csv] [--summary grid_summary.csv]

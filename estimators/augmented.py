@@ -47,7 +47,7 @@ from typing import ClassVar, NamedTuple
 import numpy as np
 
 from microgrip.calibrate import HOLDS
-from microgrip.errors import DivergedError, EstimationError, SettingError
+from microgrip.errors import DivergedError, EstimationError, InputError, SettingError
 from microgrip.integrate import HOLD_IDS, default_scale, default_substeps, simulate_record, torque_poly
 from microgrip.layout import N_JAW
 from microgrip.params import GripperParams
@@ -520,8 +520,8 @@ class _Augmented(StateEstimator):
                                     source=f"the first {len(t)} samples")
             fit = fit_output_error(rec, run.gripper, model=run.model, hold=run.hold, sigma_theta=tuple(sigma),
                                    nsub=run.nsub)
-        except EstimationError as exc:
-            # the window says nothing usable: the broad prior, from the first sample
+        except (EstimationError, InputError) as exc:
+            # the window says nothing usable (or is no usable record on its own): the broad prior, from the first sample
             log_std = np.full(run.np, LOG_STD_MAX)
             self._start_from_w0(theta[0], broad_w, log_std, tau)
             run.default_torque_noise(tau)
