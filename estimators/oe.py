@@ -473,6 +473,8 @@ class OutputError(BatchEstimator):
         if hold is None:
             ctx.need_calibration("OutputError", "hold")
         sigma = s["sigma_theta"]
+        if sigma is None and cal is not None and cal.initial is not None:
+            sigma = cal.sigma_theta  # the calibration's own output-error fit: already the ML noise level
         start = None
         if cal is not None and cal.initial is not None and len(cal.initial) == len(self.param_names):
             start = cal.initial
