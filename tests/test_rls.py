@@ -47,7 +47,7 @@ def _fresh(**kw):
 @pytest.mark.parametrize("lam", [0.95, 0.99, 1.0])
 def test_matches_the_textbook_recursion_when_well_conditioned(lam):
     Y, Phi = _random_regression(300, 1, seed=3)
-    est = _fresh(lam=lam, p0=10.0, w0=(0.1, 0.2), windup_guard=False, joints="1")
+    est = _fresh(lam=lam, p0=10.0, w0=(0.1, 0.2), windup_guard=False, joints="1", covariance="p")
     res = est.run_batch(Y, Phi)
     ref = textbook(Y, Phi, lam, 10.0, (0.1, 0.2))
     for i in (0, 1, 10, 299):
@@ -58,7 +58,7 @@ def test_matches_the_textbook_recursion_when_well_conditioned(lam):
 def test_lam_one_is_regularised_least_squares():
     Y, Phi = _random_regression(500, 2, seed=4, scale=1e-9)
     p0, w0 = 1e16, np.array([1e-3, 2e-3])
-    est = _fresh(lam=1.0, p0=p0, w0=tuple(w0), windup_guard=False)
+    est = _fresh(lam=1.0, p0=p0, w0=tuple(w0), windup_guard=False, covariance="p")
     est.run_batch(Y, Phi)
     A = Phi.reshape(-1, 2)
     info = np.eye(2) / p0 + A.T @ A
@@ -126,8 +126,8 @@ def test_windup_guard_bounds_p_when_excitation_is_lost():
     Phi[:n_rich, 0] = 1e-9 * rng.standard_normal((n_rich, 2))
     Phi[n_rich:, 0] = (0.0, 1e-9)  # jaws at rest: u_dot = 0, only the k column is excited
     Y = Phi @ np.array([1e-5, 1e-3])
-    guarded = _fresh(lam=0.99, windup_guard=True, joints="1").run_batch(Y, Phi)
-    plain = _fresh(lam=0.99, windup_guard=False, joints="1").run_batch(Y, Phi)
+    guarded = _fresh(lam=0.99, windup_guard=True, joints="1", covariance="p").run_batch(Y, Phi)
+    plain = _fresh(lam=0.99, windup_guard=False, joints="1", covariance="p").run_batch(Y, Phi)
     p_c_rich = guarded.covariance[n_rich - 1, 0, 0]
     assert guarded.covariance[-1, 0, 0] <= 1.01 * p_c_rich  # c is not forgotten without excitation
     assert plain.covariance[-1, 0, 0] > 1e10 * p_c_rich  # exponential forgetting winds up
@@ -218,15 +218,17 @@ def test_paper_case_1_reproduction(paper1):
 def test_paper_preset():
     e = ForgettingFactorRLS.paper()
     assert e.settings == {"lam": 0.99, "p0": 1e20, "w0": (1e-9, 1e-7), "windup_guard": False,
-                          "joints": "both"}
-    assert create("rls").settings["windup_guard"] is True
+                          "joints": "both", "covariance": "p", "bandwidth": None}
+    d = create("rls").settings
+    assert d["windup_guard"] is True and d["covariance"] == "hac"
 
 
 @pytest.mark.parametrize("kw, match", [
     ({"lam": 0.0}, "lam"), ({"lam": 1.01}, "lam"), ({"lam": float("nan")}, "lam"),
     ({"p0": 0.0}, "p0"), ({"p0": -1.0}, "p0"), ({"p0": 1e300}, "p0"),
     ({"w0": (1.0,)}, "w0"), ({"w0": "ab"}, "w0"), ({"windup_guard": 1}, "windup_guard"),
-    ({"joints": "12"}, "joints"),
+    ({"joints": "12"}, "joints"), ({"covariance": "P"}, "covariance"), ({"bandwidth": -1}, "bandwidth"),
+    ({"bandwidth": 2.5}, "bandwidth"),
 ])
 def test_bad_settings_are_named(kw, match):
     with pytest.raises(EstimatorError, match=match):
@@ -255,3 +257,115 @@ def test_bad_samples_are_rejected():
         e.update(np.array([np.nan, 0.0]), np.zeros((2, 2)))
     with pytest.raises(EstimatorError, match="numeric"):
         e.update("y", np.zeros((2, 2)))
+
+
+# ------------------------------------------------------------------ the honest covariance ('hac')
+def _ma_noise(rng, n, width, scale):
+    """Moving-average noise: correlated over ``width`` samples, like a smoothed regression's."""
+    return scale * np.convolve(rng.standard_normal(n + width), np.ones(width) / np.sqrt(width), mode="valid")[:n]
+
+
+def test_honest_covariance_is_the_newey_west_sandwich_for_lam_one():
+    # lam = 1: the error is P (P0^-1 delta0 + sum h e), so the covariance is
+    # P (I / p0 + sum_ij kappa_ij g_i g_j^T) P with g = phi e, the residuals at the final estimate
+    rng = np.random.default_rng(20)
+    n, L, p0 = 600, 7, 1e60
+    Phi = 1e-9 * rng.standard_normal((n, 1, 2))
+    Y = Phi @ np.array([3e-5, 8e-4]) + _ma_noise(rng, n, 5, 1e-15)[:, None]
+    est = _fresh(lam=1.0, p0=p0, joints="1", bandwidth=L)
+    res = est.run_batch(Y, Phi)
+    ref = _fresh(lam=1.0, p0=p0, joints="1", covariance="p")
+    P = ref.run_batch(Y, Phi).covariance[-1]
+    e_post = Y[:, 0] - Phi[:, 0] @ res.estimate[-1]
+    g = Phi[:, 0] * e_post[:, None]
+    S = g.T @ g
+    for lag in range(1, L + 1):
+        c = g[lag:].T @ g[:-lag]
+        S += (1 - lag / (L + 1)) * (c + c.T)
+    V = P @ (np.eye(2) / p0 + S) @ P
+    np.testing.assert_allclose(res.covariance[-1], V, rtol=1e-8)
+    np.testing.assert_allclose(est.covariance, V, rtol=1e-8)
+    assert np.linalg.eigvalsh(P @ (np.eye(2) / p0) @ P).max() < 1e-6 * np.linalg.eigvalsh(V).min()  # data-dominated
+
+
+@pytest.mark.parametrize("lam, guard", [(1.0, True), (0.999, True), (0.999, False)])
+def test_honest_sigma_matches_the_spread_over_seeds(lam, guard):
+    # correlated noise (MA over 20 samples): the reported sigma is the Monte-Carlo spread within
+    # sampling error; P scaled by the plain residual variance would be ~4x too small
+    n, seeds = 3000, 150
+    rng = np.random.default_rng(21)
+    Phi = np.empty((n, 1, 2))
+    t = np.arange(n)
+    Phi[:, 0, 0] = 1e-9 * np.sin(2 * np.pi * t / 300)
+    Phi[:, 0, 1] = 1e-9 * (1 + 0.5 * np.cos(2 * np.pi * t / 170))
+    w = np.array([3e-5, 8e-4])
+    est, sd = [], []
+    for _ in range(seeds):
+        Y = Phi @ w + _ma_noise(rng, n, 20, 1e-15)[:, None]
+        e = _fresh(lam=lam, p0=1e60, windup_guard=guard, joints="1", bandwidth=60)
+        e.run_batch(Y, Phi)
+        est.append(e.estimate)
+        sd.append(np.sqrt(np.diag(e.covariance)))
+    spread = np.std(est, axis=0)
+    reported = np.sqrt(np.mean(np.square(sd), axis=0))
+    np.testing.assert_allclose(reported, spread, rtol=0.2)
+    z = (np.array(est) - w) / np.array(sd)
+    cover = np.mean(np.abs(z) <= 2, axis=0)  # 2-sigma coverage of c and of k: 95.4 % if honest
+    assert np.all(cover >= 0.88) and np.all(cover <= 1.0), cover
+
+
+def test_honest_covariance_keeps_still_when_no_data_arrive_and_reports_the_prior_unexcited():
+    rng = np.random.default_rng(22)
+    n = 400
+    Phi = np.zeros((n, 1, 2))
+    Phi[:200, 0, 1] = 1e-9 * (1 + rng.random(200))  # only k excited (jaws at rest: u_dot = 0)
+    Y = Phi @ np.array([3e-5, 8e-4]) + 1e-15 * rng.standard_normal((n, 1))
+    e = _fresh(lam=1.0, p0=1e60, joints="1")
+    res = e.run_batch(Y, Phi)
+    C = res.covariance
+    np.testing.assert_array_equal(C[200:], np.broadcast_to(C[199], C[200:].shape))
+    assert C[-1, 0, 0] == pytest.approx(1e60, rel=1e-14)  # c never excited: the prior (p0), "unknown"
+    assert C[-1, 1, 1] < 1e-10  # k: its noise-level variance
+    np.linalg.cholesky(C[-1])
+
+
+# ------------------------------------------------------------------------------------- reopen()
+def _switch_regression(n, seed, w1, w2):
+    """One regression row per sample, the parameters jumping from w1 to w2 half-way."""
+    rng = np.random.default_rng(seed)
+    Phi = 1e-9 * rng.standard_normal((n, 1, 2))
+    W = np.where(np.arange(n)[:, None] < n // 2, w1, w2)
+    Y = np.einsum("nij,nj->ni", Phi, W) + _ma_noise(rng, n, 5, 1e-15)[:, None]
+    return Y, Phi
+
+
+@pytest.mark.parametrize("lam, covariance", [(1.0, "hac"), (1.0, "p"), (0.999, "hac"), (0.999, "p")])
+def test_reopen_is_a_fresh_start_at_the_current_estimate(lam, covariance):
+    w1, w2 = np.array([3e-5, 8e-4]), np.array([6e-5, 2e-3])
+    Y, Phi = _switch_regression(1200, 23, w1, w2)
+    h = 600
+    p0 = 1e60
+    e = _fresh(lam=lam, p0=p0, joints="1", covariance=covariance, bandwidth=7)
+    e.run_batch(Y[:h], Phi[:h])
+    w_change = e.estimate
+    e.reopen()
+    np.testing.assert_array_equal(e.estimate, w_change)  # the estimate is kept
+    np.testing.assert_allclose(e.covariance, p0 * np.eye(2), rtol=1e-12)  # the prior's covariance
+    after = e.run_batch(Y[h:], Phi[h:])
+    fresh = _fresh(lam=lam, p0=p0, joints="1", covariance=covariance, bandwidth=7, w0=tuple(w_change))
+    ref = fresh.run_batch(Y[h:], Phi[h:])
+    np.testing.assert_allclose(after.estimate, ref.estimate, rtol=1e-12)
+    np.testing.assert_allclose(after.covariance, ref.covariance, rtol=1e-9)
+    # and it tracks the change: the new parameters within a few honest sigmas
+    sd = np.sqrt(np.diag(after.covariance[-1]))
+    if covariance == "hac":
+        assert np.all(np.abs(after.estimate[-1] - w2) < 4 * sd)
+    # without reopening, lam = 1 averages the two samples
+    if lam == 1.0:
+        stale = _fresh(lam=lam, p0=p0, joints="1", covariance=covariance, bandwidth=7).run_batch(Y, Phi)
+        assert np.all(np.abs(stale.estimate[-1] - w2) > 10 * np.abs(after.estimate[-1] - w2))
+
+
+def test_reopen_needs_reset():
+    with pytest.raises(EstimatorError, match="reset"):
+        ForgettingFactorRLS().reopen()
