@@ -17,12 +17,12 @@ and interpolated log-log in between (it falls like a power of t).
 from __future__ import annotations
 
 import numpy as np
-from microgrip.integrate import default_substeps, simulate_record
-from microgrip.tissue import model_class
 
 from microgrip.calibrate import Calibration
+from microgrip.integrate import default_substeps, simulate_record
 from microgrip.params import GripperParams
 from microgrip.records import Record
+from microgrip.tissue import model_class
 
 __all__ = ["crlb_history", "N_POINTS"]
 
