@@ -345,14 +345,17 @@ class KalmanRLS(RegressionEstimator):
 
     def reopen(self) -> None:
         """Re-open the covariance to the prior's, ``P = P0 = p0 I``, keeping the estimate (after a
-        detected change, :mod:`estimators.detect`). With a given ``r`` the filter is then exactly
-        a fresh one started at the current estimate; the honest covariance restarts with it. An
-        estimated r (a property of the sensors, not of the sample) is kept, and re-estimated from
-        the residuals after the change once ``bandwidth + 1`` of them have arrived."""
+        detected change, :mod:`estimators.detect`). The filter is then exactly a fresh one
+        started at the current estimate (``w0`` = it); the honest covariance restarts with it. An
+        estimated r restarts too, as at the start of a record (1 (N m)^2 until ``bandwidth + 1``
+        residuals have arrived, module docstring): keeping the old estimate (~1e-27 against P0 =
+        1e20) would make the first update's Joseph form cancel to a P of ~0 in every direction,
+        and the filter would stop learning."""
         self._need_state()
         self._kf.P = np.eye(2)
         L = self._L
         if self._lrv is not None:
+            self._r = np.ones(self._m)
             self._lrv = np.zeros((self._m, 3))
             self._lrv_ring = np.zeros((self._m, L))
             self._lrv_meta = np.zeros((self._m, 2), dtype=np.int64)

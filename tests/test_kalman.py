@@ -179,7 +179,7 @@ def test_reopen_is_a_fresh_start_at_the_current_estimate(q, covariance):
     assert np.all(np.abs(after.estimate[-1] - [0.9, 0.2]) < 4 * np.sqrt(np.diag(after.covariance[-1])))
 
 
-def test_reopen_keeps_the_estimated_noise_level(noisy):
+def test_reopen_restarts_the_estimated_noise_level(noisy):
     from estimators.calibration import calibrate
 
     cal = calibrate(noisy, fit=False)
@@ -190,14 +190,16 @@ def test_reopen_keeps_the_estimated_noise_level(noisy):
     kf.run_batch(reg.y[:half], reg.phi[:half])
     r = kf.noise_variance
     kf.reopen()
-    np.testing.assert_array_equal(kf.noise_variance, r)
+    np.testing.assert_array_equal(kf.noise_variance, [1.0])  # as at the start of a record
     np.testing.assert_allclose(kf.covariance, 1e20 * np.eye(2), rtol=1e-12)
-    kf.run_batch(reg.y[half:half + 50], reg.phi[half:half + 50])  # fewer than bandwidth + 1 residuals
-    np.testing.assert_array_equal(kf.noise_variance, r)
-    kf.run_batch(reg.y[half + 50:], reg.phi[half + 50:])
+    fresh = KalmanRLS(joints="2", w0=tuple(kf.estimate))
+    fresh.reset(Context(GripperParams(), noisy.dt))
+    after = kf.run_batch(reg.y[half:], reg.phi[half:])
+    ref = fresh.run_batch(reg.y[half:], reg.phi[half:])
+    np.testing.assert_array_equal(after.estimate, ref.estimate)  # a fresh start at the estimate
+    np.testing.assert_array_equal(after.covariance, ref.covariance)
     assert 0.5 < kf.noise_variance[0] / r[0] < 2.0  # re-estimated after the change: the same sensors
-    last = kf.estimate
-    assert np.all(np.abs(last / TRUTH - 1) <= [0.03, 0.02])
+    assert np.all(np.abs(kf.estimate / TRUTH - 1) <= [0.03, 0.02])
 
 
 def test_reopen_needs_reset():
