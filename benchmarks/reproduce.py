@@ -50,7 +50,7 @@ def paper_estimator(method: str):
     if method == "rls":
         return ForgettingFactorRLS.paper()
     if method == "kf":  # the paper's remark: RLS is a special case of the Kalman filter (Q = 0, R = 1)
-        return KalmanRLS(q=0.0, r=1.0, p0=1e20, w0=(1e-9, 1e-7))
+        return KalmanRLS(q=0.0, r=1.0, p0=1e20, w0=(1e-9, 1e-7), joints="both", covariance="p")
     return estimators.create(method)
 
 
