@@ -34,8 +34,8 @@ ests = {
     "rls lam=.99 joints=2": lambda: ForgettingFactorRLS(joints="2"),
     "rls lam=1 p0=1e60 joints=2": lambda: ForgettingFactorRLS(lam=1.0, p0=1e60, joints="2"),
     "rls lam=0.999 joints=2": lambda: ForgettingFactorRLS(lam=0.999, joints="2"),
-    "kf default (joints=2, r est.)": lambda: KalmanRLS(),
-    "kf joints=both": lambda: KalmanRLS(joints="both"),
+    "kf default (both, r est.)": lambda: KalmanRLS(),
+    "kf joints=2": lambda: KalmanRLS(joints="2"),
     "kf q=1e-40 joints=2": lambda: KalmanRLS(q=1e-40, joints="2"),
     "rls paper() covariance=p": lambda: ForgettingFactorRLS.paper(),
 }

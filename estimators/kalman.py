@@ -258,14 +258,16 @@ class KalmanRLS(RegressionEstimator):
         variance of ``w0`` (with r in (N m)^2 it is an absolute variance).
     w0 : (float, float)
         Initial (c N s/m, k N/m).
-    joints : {'2', '1', 'both'}
-        Regression rows consumed. Default '2', the passive jaw's equation. With 'both' and r
-        estimated per row, joint 1's noisier row is weighted down by its own noise level (with
-        equal weights, as in RLS, it would spoil joint 2's estimate; ``tests/test_kalman.py``),
-        but its regressors carry ~20 times the noise, and the errors-in-variables bias they put
-        on c is not in any covariance: on 4 s, 40 dB records the 2-sigma interval of c covered
-        the truth in 0 of 16 seeds with 'both' (error ~19 Cramér-Rao sigmas) and 14 of 16 with
-        '2' (~4).
+    joints : {'both', '1', '2'}
+        Regression rows consumed. Default 'both': with r estimated per row, joint 1's noisier
+        row is weighted down by its own noise level (with equal weights, as in RLS, it would
+        spoil joint 2's estimate; ``tests/test_kalman.py``). Its regressors carry ~20 times the
+        noise, though, and the errors-in-variables bias they put on c is in no covariance: on
+        4 s, 40 dB records of an elastic sample the 2-sigma interval of c covered the truth in
+        0 of 16 seeds with 'both' (error ~19 Cramér-Rao sigmas) and 14 of 16 with '2' (~4);
+        but on a viscous sample (c = 3e-3, k = 8e-5) '2' diverged (c off by ~500 %, the Joseph
+        form's cancellation at the estimated r) where 'both' is off by ~5 % like RLS
+        (``benchmarks/bench_coverage.py``).
     covariance : {'hac', 'p'}
         'hac' (default): the honest covariance (module docstring); 'p': the filter's P.
     bandwidth : int, optional
@@ -280,7 +282,7 @@ class KalmanRLS(RegressionEstimator):
     """
 
     def __init__(self, *, q: float = 0.0, r: float | tuple[float, ...] | None = None, p0: float = 1e20,
-                 w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "2", covariance: str = "hac",
+                 w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "both", covariance: str = "hac",
                  bandwidth: int | None = None) -> None:
         q = _number("KalmanRLS.q", q)
         if q < 0:
