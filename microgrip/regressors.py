@@ -40,6 +40,7 @@ __all__ = [
     "joint_rows",
     "held_torque",
     "build_regression",
+    "regression_rows",
     "effective_noise_variance",
 ]
 
@@ -132,6 +133,46 @@ class Differentiator:
         rate = scipy.signal.savgol_filter(smooth, 5, 4, deriv=1, delta=dt, axis=0, mode="interp")
         acc = scipy.signal.savgol_filter(smooth, 5, 4, deriv=2, delta=dt, axis=0, mode="interp")
         return smooth, rate, acc
+
+    def centre_kernels(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The convolution kernels :meth:`apply` uses in the interior (smoothing, then the 5-point
+        rate and acceleration stencils; ``scipy.signal.savgol_coeffs``), for :meth:`centre`."""
+        n = self.window_samples(dt)
+        return (scipy.signal.savgol_coeffs(n, int(self.polyorder)),
+                scipy.signal.savgol_coeffs(5, 4, deriv=1, delta=dt),
+                scipy.signal.savgol_coeffs(5, 4, deriv=2, delta=dt))
+
+    def centre(self, window: np.ndarray, kernels: tuple[np.ndarray, np.ndarray, np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Smoothed value, rate and acceleration at the centre of a window of ``2 margin + 1`` samples.
+
+        The causal (delayed) form of :meth:`apply`: for a record ``x`` and ``k`` in its interior,
+        ``centre(x[k - M:k + M + 1], kernels)`` (``M = margin(dt)``, ``kernels =
+        centre_kernels(dt)``) equals row ``k`` of ``apply(x, dt)`` exactly (the same
+        ``scipy.ndimage.convolve1d`` sums, in the same order), at the cost of a delay of M samples.
+
+        Parameters
+        ----------
+        window : numpy.ndarray
+            Shape (2 M + 1, q): the last samples, oldest first.
+        kernels : tuple of numpy.ndarray
+            :meth:`centre_kernels` of the sample period.
+
+        Returns
+        -------
+        (smooth, rate, acceleration) : tuple of numpy.ndarray
+            Each of shape (q,), in the units of ``x``, ``x``/s, ``x``/s^2.
+        """
+        from scipy.ndimage import convolve1d
+
+        ks, k1, k2 = kernels
+        h = len(ks) // 2
+        mid = len(window) // 2
+        smooth = convolve1d(window, ks, axis=0, mode="constant")[mid - 2:mid + 3]
+        rate = convolve1d(smooth, k1, axis=0, mode="constant")[2]
+        acc = convolve1d(smooth, k2, axis=0, mode="constant")[2]
+        assert len(window) == 2 * (h + 2) + 1
+        return smooth[2], rate, acc
 
 
 class Regression(NamedTuple):
@@ -227,6 +268,34 @@ def build_regression(record: Record, gripper: GripperParams | None = None, *, jo
         a2, a4 = acc[:, :2].T
         m = diff.margin(record.dt)
         keep = slice(m, len(t) - m)
+    y, phi = regression_rows(th2, th4, w2, w4, a2, a4, tau2, tau4, g, rows)
+    return Regression(t[keep], y[keep], phi[keep], joints, derivatives == "derive", np.arange(len(t))[keep])
+
+
+def regression_rows(th2, th4, w2, w4, a2, a4, tau2, tau4, g: GripperParams,
+                    rows: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """``y`` (n, m) N m and ``phi`` (n, m, 2) of paper eqs (7)-(8) from (smoothed) signals.
+
+    Parameters
+    ----------
+    th2, th4 : numpy.ndarray
+        Angles, rad, shape (n,).
+    w2, w4 : numpy.ndarray
+        Rates, rad/s.
+    a2, a4 : numpy.ndarray
+        Accelerations, rad/s^2.
+    tau2, tau4 : numpy.ndarray
+        Torques, N m.
+    g : GripperParams
+        The gripper constants believed.
+    rows : tuple of int
+        :func:`joint_rows` of the joints setting.
+
+    Returns
+    -------
+    (y, phi) : tuple of numpy.ndarray
+        Shapes (n, m) and (n, m, 2); the columns of ``phi`` multiply c (N s/m) and k (N/m).
+    """
     ch = chain(th2, th4, g)
     ud = deformation_rate(th2, th4, w2, w4, g)
     y_all = (g.I2 * a2 + g.c2 * w2 + g.k2 * th2 - tau2,
@@ -235,7 +304,7 @@ def build_regression(record: Record, gripper: GripperParams | None = None, *, jo
                np.column_stack([ch.s4 * ud, ch.s4 * ch.u]))
     y = np.column_stack([y_all[r] for r in rows])
     phi = np.stack([phi_all[r] for r in rows], axis=1)
-    return Regression(t[keep], y[keep], phi[keep], joints, derivatives == "derive", np.arange(len(t))[keep])
+    return y, phi
 
 
 def effective_noise_variance(y: np.ndarray, phi: np.ndarray, w: np.ndarray | None = None, *,
