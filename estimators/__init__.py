@@ -15,9 +15,11 @@ from .base import (
     get,
     register,
 )
+from .iosystem import estimating_loop, iosystem
 
 #: The estimators that ship with microgrip (the registry may hold more: user plugins).
 BUILTIN = ("oe", "rls", "kf", "ekf", "ukf", "static")
 
 __all__ = ["BUILTIN", "Context", "BatchResult", "Estimator", "RegressionEstimator", "StateEstimator", "BatchEstimator",
-           "EstimatorError", "register", "get", "create", "available", "convert_settings"]
+           "EstimatorError", "register", "get", "create", "available", "convert_settings", "iosystem",
+           "estimating_loop"]

@@ -1,0 +1,413 @@
+"""Estimators as discrete python-control blocks (issue 10, item 1).
+
+:func:`iosystem` wraps a registered estimator as a discrete ``control.NonlinearIOSystem`` (timebase
+``dt``) with inputs ``theta2, theta4`` (measured angles, rad) and ``tau2, tau4`` (applied torques,
+N m) and outputs the estimated parameters and their standard deviations (``c, k, c_std, k_std``
+for Kelvin-Voigt, SI units), so that it can be wired by ``control.interconnect`` beside the
+discrete gripper (:func:`microgrip.dynamics.gripper_system` with ``dt``) and the digital safe grip
+(:func:`microgrip.controller.controller_system` with ``dt``); :func:`estimating_loop` does that.
+
+State. python-control's state vector *is* the estimator's state: each supported estimator class
+has a packer that writes every attribute its next update reads into a flat vector and back. The
+block's update unpacks the vector into a private estimator object, calls its ``update`` once and
+packs the result, so it is a pure function of (state, input): nothing carried in the closure
+matters between calls (``tests/test_iosystem.py`` checks this by stepping from one state twice
+with other states in between). The first ``2 p`` entries of the state are the read-out (the
+estimate and its std after the last absorbed sample), which the output function returns as it
+is: python-control evaluates outputs several times a sample in an interconnection, updates
+once. Packers exist for ``rls``, ``kf`` (regression kind) and ``ekf``, ``ukf`` (state kind);
+batch estimators (``oe``, ``static``) need the whole record and cannot be causal blocks, and a
+user estimator without a packer is refused (a SettingError) rather than run with a hidden state.
+
+Timing. At sample k the block's output is the read-out of its state x_k, i.e. the estimate
+after the samples it has absorbed *before* k (a one-sample delay, as any discrete block without
+feedthrough); the update absorbs sample k. State estimators absorb (t_k, theta_k, tau_k)
+directly: the block's output at k + 1 is the history row k of :func:`estimators.runner.run`.
+
+Regression estimators and causality. :func:`~estimators.runner.run` derives the rates and
+accelerations with a *centred* Savitzky-Golay filter (:class:`~microgrip.regressors.Differentiator`)
+over the whole record; a causal block cannot look ahead, so it keeps the last ``2 M + 1`` raw
+samples (angles and held torques; ``M`` = ``Differentiator.margin(dt)``) in its state and, once the
+window is full, builds the regression row of the sample M samples back, the window's centre,
+with the very same filter and kinematics (:func:`microgrip.regressors.regression_rows`). The
+estimate therefore lags the input by M samples (plus the one-sample read-out delay): 27 samples,
+2.7 ms, for the default 5 ms cubic filter at 10 kHz. In exchange the regression rows are those of
+``run`` (same filter on the same numbers): the block's output at k + M + 1 is the history row of
+record sample k. The first and last M samples have no regression row, as in ``run``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import control as ct
+import numpy as np
+
+from microgrip.calibrate import Calibration
+from microgrip.errors import SettingError
+from microgrip.params import GripperParams
+from microgrip.regressors import Differentiator, held_torque, joint_rows, regression_rows
+from microgrip.validation import number, show
+
+from .augmented import AugmentedEKF, AugmentedUKF
+from .base import Context, Estimator, RegressionEstimator, StateEstimator, create
+from .kalman import KalmanRLS
+from .rls import ForgettingFactorRLS
+
+__all__ = ["iosystem", "estimating_loop", "INPUTS", "block_delay"]
+
+#: The block's inputs, in this order: measured angles (rad) and applied torques (N m).
+INPUTS = ("theta2", "theta4", "tau2", "tau4")
+
+#: Relative tolerance of "dt matches": a calibration's rate, another block's timebase.
+_DT_RTOL = 1e-9
+
+
+# ---------------------------------------------------------------------------------------------
+# Packers: the estimator's complete mutable state <-> a flat vector
+# ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class _Packer:
+    names: tuple[str, ...]
+    pack: Callable[[Estimator], np.ndarray]
+    unpack: Callable[[Estimator, np.ndarray], None]
+
+
+def _rls_packer(est: ForgettingFactorRLS) -> _Packer:
+    m = est._m
+
+    def pack(e):
+        return np.concatenate([e._theta, e._ud, e._residual])
+
+    def unpack(e, v):
+        e._theta = v[0:2].copy()
+        e._ud = v[2:5].copy()
+        e._residual = v[5:5 + m].copy()
+
+    names = ("rls_theta_c", "rls_theta_k", "rls_d1", "rls_d2", "rls_u12", *(f"rls_residual_{j + 1}" for j in range(m)))
+    return _Packer(names, pack, unpack)
+
+
+def _kf_packer(est: KalmanRLS) -> _Packer:
+    m = est._m
+
+    def pack(e):
+        return np.concatenate([e._kf.x[:, 0], e._kf.P.ravel(), e._residual])
+
+    def unpack(e, v):
+        e._kf.x = v[0:2].reshape(2, 1).copy()
+        e._kf.P = v[2:6].reshape(2, 2).copy()
+        e._residual = v[6:6 + m].copy()
+
+    names = ("kf_x_c", "kf_x_k", "kf_P11", "kf_P12", "kf_P21", "kf_P22", *(f"kf_residual_{j + 1}" for j in range(m)))
+    return _Packer(names, pack, unpack)
+
+
+def _augmented_packer(est) -> _Packer:
+    """EKF/UKF: the filter's (x, P) (scaled units), the previous sample's time and torque, the
+    torque history of the cubic interpolation (0-2 samples, a count), the residual; the UKF's
+    propagated sigma points too (its update reads them)."""
+    nx = 6
+    ukf = isinstance(est, AugmentedUKF)
+    nsig = est._filter.sigmas_f.size if ukf else 0
+
+    def pack(e):
+        f = e._filter
+        hist = np.zeros(4)
+        hh = np.zeros(2)
+        for i, (tau, h) in enumerate(zip(e._tau_hist, e._h_hist, strict=True)):
+            hist[2 * i:2 * i + 2] = tau
+            hh[i] = h
+        parts = [np.ravel(f.x), np.ravel(f.P), [e._t_prev], e._tau_prev, [len(e._tau_hist)], hist, hh, e._residual]
+        if ukf:
+            parts.append(f.sigmas_f.ravel())
+        return np.concatenate([np.asarray(p, float) for p in parts])
+
+    def unpack(e, v):
+        f = e._filter
+        x = v[0:nx].copy()
+        f.x = x if ukf else x.reshape(nx, 1)
+        f.P = v[nx:nx + nx * nx].reshape(nx, nx).copy()
+        i = nx + nx * nx
+        e._t_prev = float(v[i])
+        e._tau_prev = v[i + 1:i + 3].copy()
+        count = int(v[i + 3])
+        e._tau_hist = tuple(v[i + 4 + 2 * j:i + 6 + 2 * j].copy() for j in range(count))
+        e._h_hist = tuple(float(v[i + 8 + j]) for j in range(count))
+        e._residual = v[i + 10:i + 12].copy()
+        if ukf:
+            f.sigmas_f = v[i + 12:i + 12 + nsig].reshape(f.sigmas_f.shape).copy()
+
+    names = (*(f"x{j}" for j in range(nx)), *(f"P{r}{q}" for r in range(nx) for q in range(nx)), "t_prev",
+             "tau2_prev", "tau4_prev", "n_hist", "tau2_h1", "tau4_h1", "tau2_h2", "tau4_h2", "h1", "h2",
+             "residual_1", "residual_2", *(f"sigma{j}" for j in range(nsig)))
+    prefix = "ukf_" if ukf else "ekf_"
+    return _Packer(tuple(prefix + n for n in names), pack, unpack)
+
+
+_PACKERS: dict[type, Callable[[Estimator], _Packer]] = {
+    ForgettingFactorRLS: _rls_packer,
+    KalmanRLS: _kf_packer,
+    AugmentedEKF: _augmented_packer,
+    AugmentedUKF: _augmented_packer,
+}
+
+
+def _packer(est: Estimator) -> _Packer:
+    make = _PACKERS.get(type(est))
+    if make is not None:
+        return make(est)
+    name = est.name or type(est).__name__
+    if not isinstance(est, (RegressionEstimator, StateEstimator)):
+        raise SettingError(f"estimator {name!r} needs the whole record at once ({est.kind} kind): it cannot be a "
+                           f"causal discrete block; use a recursive one ({', '.join(_supported())})")
+    raise SettingError(f"estimator {name!r} has no state packing for a python-control block (its state would be "
+                       f"hidden from python-control); supported: {', '.join(_supported())}")
+
+
+def _supported() -> list[str]:
+    return sorted(cls.name for cls in _PACKERS)
+
+
+def _readout(est: Estimator) -> np.ndarray:
+    w = np.asarray(est.estimate, float)
+    with np.errstate(invalid="ignore"):
+        var = np.diagonal(np.asarray(est.covariance, float))
+        std = np.sqrt(np.where(var >= 0, var, np.nan))
+    return np.concatenate([w, std])
+
+
+def block_delay(estimator: Estimator | str, dt: float, differentiator: Differentiator | None = None) -> int:
+    """Samples by which the block's output lags :func:`estimators.runner.run`'s history.
+
+    Parameters
+    ----------
+    estimator : Estimator or str
+        The estimator (or its registry name).
+    dt : float
+        Sample period, s.
+    differentiator : Differentiator, optional
+        Regression estimators: the filter (``Differentiator()`` by default).
+
+    Returns
+    -------
+    int
+        1 for state estimators (the output is the state's read-out), ``1 + M`` for regression
+        estimators, ``M = differentiator.margin(dt)`` (the centred window's half and stencil).
+    """
+    est = create(estimator) if isinstance(estimator, str) else estimator
+    if isinstance(est, RegressionEstimator):
+        return 1 + (differentiator or Differentiator()).margin(number("block_delay: dt", dt, positive=True, unit="s"))
+    return 1
+
+
+# ---------------------------------------------------------------------------------------------
+# The block
+# ---------------------------------------------------------------------------------------------
+def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | None = None,
+             calibration: Calibration | None = None, *, theta0: tuple[float, float] = (0.0, 0.0),
+             differentiator: Differentiator | None = None, hold: str | None = None,
+             name: str = "estimator") -> ct.NonlinearIOSystem:
+    """An estimator as a discrete python-control block (see the module docstring).
+
+    Parameters
+    ----------
+    estimator : Estimator or str
+        A registered estimator's name (default settings) or an instance (cloned: the block does
+        not touch it). Supported: ``rls``, ``kf``, ``ekf``, ``ukf``.
+    dt : float
+        Sample period, s: the block's timebase; must match the calibration's rate and the other
+        blocks' timebase.
+    gripper : GripperParams, optional
+        The gripper constants the estimator believes; the paper's by default.
+    calibration : Calibration, optional
+        The source of settings left at ``None`` and of the torque hold of the regression
+        (:func:`estimators.calibration.calibrate` of a pilot record). A block cannot calibrate
+        itself from a record it has not seen yet.
+    theta0 : (float, float)
+        First measured (theta2, theta4), rad: state estimators' initial guess (as
+        :func:`~estimators.runner.run` takes the record's first row).
+    differentiator : Differentiator, optional
+        Regression estimators: the smoothing filter (``Differentiator()`` by default).
+    hold : {'zoh', 'linear', 'cubic'}, optional
+        Regression estimators: the torque hold (:func:`microgrip.regressors.held_torque`); the
+        calibration's, else 'zoh' (a digital controller's torque is held).
+    name : str
+        System name (the prefix of its signals in an interconnection).
+
+    Returns
+    -------
+    control.NonlinearIOSystem
+        Discrete (``dt``), inputs :data:`INPUTS`, outputs the parameters and ``<p>_std`` (SI).
+        Its attribute ``x0`` is the initial state (the reset estimator's), and ``delay`` the
+        output's lag behind :func:`~estimators.runner.run`'s history, samples
+        (:func:`block_delay`).
+
+    Raises
+    ------
+    SettingError
+        Unknown estimator, one that cannot be a block, non-positive dt, dt that does not match
+        the calibration.
+    """
+    est = create(estimator) if isinstance(estimator, str) else estimator
+    if not isinstance(est, Estimator):
+        raise SettingError(f"iosystem needs an estimators.Estimator or a registered name, got {show(estimator)}")
+    est = est.clone()
+    dt = number("iosystem: dt", dt, positive=True, unit="s")
+    g = gripper if gripper is not None else GripperParams()
+    if not isinstance(g, GripperParams):
+        raise SettingError(f"iosystem: gripper must be a GripperParams or None, got {show(gripper)}")
+    if calibration is not None:
+        if not isinstance(calibration, Calibration):
+            raise SettingError(f"iosystem: calibration must be a Calibration or None, got {show(calibration)}")
+        if not math.isclose(calibration.rate * dt, 1.0, rel_tol=_DT_RTOL):
+            raise SettingError(f"iosystem: dt = {dt:g} s does not match the calibration's rate "
+                               f"({calibration.rate:g} Hz, dt = {1.0 / calibration.rate:g} s)")
+    if differentiator is not None and not isinstance(differentiator, Differentiator):
+        raise SettingError(f"iosystem: differentiator must be a Differentiator or None, got {show(differentiator)}")
+    est.reset(Context(gripper=g, dt=dt, theta0=tuple(theta0), calibration=calibration))
+    packer = _packer(est)
+    names = est.param_names
+    p = len(names)
+    outputs = [*names, *(f"{n}_std" for n in names)]
+    if isinstance(est, RegressionEstimator):
+        hold = hold if hold is not None else (calibration.hold if calibration is not None else "zoh")
+        held_torque(np.zeros((1, 2)), hold)  # validates hold
+        sys, x0 = _regression_block(est, packer, dt, g, differentiator or Differentiator(), hold, outputs, name)
+    else:
+        sys, x0 = _state_block(est, packer, dt, outputs, name)
+    sys.x0 = x0
+    sys.delay = block_delay(est, dt, differentiator)
+    sys.estimator_name = est.name or type(est).__name__
+    assert len(x0) == sys.nstates and 2 * p == sys.noutputs
+    return sys
+
+
+def _state_block(est, packer: _Packer, dt: float, outputs, name):
+    p2 = len(outputs)
+    x0 = np.concatenate([_readout(est), packer.pack(est)])
+
+    def updfcn(t, x, u, params):
+        packer.unpack(est, x[p2:])
+        est.update(float(t), u[0:2], u[2:4])
+        return np.concatenate([_readout(est), packer.pack(est)])
+
+    def outfcn(t, x, u, params):
+        return x[:p2]
+
+    states = [*(f"out_{o}" for o in outputs), *packer.names]
+    return ct.nlsys(updfcn, outfcn, states=states, inputs=list(INPUTS), outputs=outputs, dt=dt, name=name), x0
+
+
+def _regression_block(est, packer: _Packer, dt: float, g: GripperParams, diff: Differentiator, hold: str,
+                      outputs, name):
+    p2 = len(outputs)
+    rows = joint_rows(est.joints)
+    m = diff.margin(dt)
+    nw = 2 * m + 1  # == window_samples + 4: the centre's rates need the smoothed centre +- 2
+    # state: read-out (2p), samples seen, previous torque (2), the raw window (nw, 4) oldest first
+    i_count, i_tau, i_win = p2, p2 + 1, p2 + 3
+    i_est = i_win + 4 * nw
+    x0 = np.concatenate([_readout(est), [0.0, 0.0, 0.0], np.zeros(4 * nw), packer.pack(est)])
+    kernels = diff.centre_kernels(dt)
+
+    def updfcn(t, x, u, params):
+        count = int(x[i_count])
+        tau = u[2:4]
+        held = tau if (hold != "zoh" or count == 0) else 0.5 * (tau + x[i_tau:i_tau + 2])
+        win = x[i_win:i_est].reshape(nw, 4)
+        win = np.concatenate([win[1:], [[u[0], u[1], held[0], held[1]]]])
+        out = np.array(x, dtype=float)
+        out[i_count] = count + 1
+        out[i_tau:i_tau + 2] = tau
+        out[i_win:i_est] = win.ravel()
+        if count + 1 >= nw:
+            sm, rt, ac = (v[:, None] for v in diff.centre(win, kernels))
+            y, phi = regression_rows(sm[0], sm[1], rt[0], rt[1], ac[0], ac[1], sm[2], sm[3], g, rows)
+            packer.unpack(est, x[i_est:])
+            est.update(y[0], phi[0])
+            out[:p2] = _readout(est)
+            out[i_est:] = packer.pack(est)
+        return out
+
+    def outfcn(t, x, u, params):
+        return x[:p2]
+
+    states = [*(f"out_{o}" for o in outputs), "samples", "tau2_prev", "tau4_prev",
+              *(f"window_{i}_{s}" for i in range(nw) for s in ("theta2", "theta4", "tau2", "tau4")), *packer.names]
+    return ct.nlsys(updfcn, outfcn, states=states, inputs=list(INPUTS), outputs=outputs, dt=dt, name=name), x0
+
+
+# ---------------------------------------------------------------------------------------------
+# The loop: discrete gripper + digital safe grip + estimator
+# ---------------------------------------------------------------------------------------------
+def estimating_loop(block: ct.NonlinearIOSystem, ctrl, gripper: GripperParams | None = None, tissue=None, *,
+                    dt: float, noise: np.ndarray | None = None, nsub: int | None = None) -> ct.InterconnectedSystem:
+    """The discrete gripper, the digital safe grip and an estimator block, closed by ``control.interconnect``.
+
+    Parameters
+    ----------
+    block : control.NonlinearIOSystem
+        An :func:`iosystem` block of timebase ``dt``.
+    ctrl : SafeGrip
+        The safe grip (run as the digital law at ``dt``).
+    gripper : GripperParams, optional
+        The true gripper; the paper's by default.
+    tissue : TissueModel, optional
+        The sample (its parameters are python-control params of the loop); paper case 1 by default.
+    dt : float
+        Sample period, s.
+    noise : numpy.ndarray, optional
+        (n, 2) angle-sensor noise, rad, added at sample k to what the controller *and* the
+        estimator read (the gripper's own outputs stay clean).
+    nsub : int, optional
+        Radau steps per sample of the gripper (its default by default).
+
+    Returns
+    -------
+    control.InterconnectedSystem
+        No inputs; outputs ``theta2, theta4`` (measured, rad), ``tau2, tau4`` (N m, held over the
+        sample), ``u`` (m), ``force`` (N) and the block's outputs. State: gripper, safe grip,
+        estimator (in that order; initial state :func:`loop_x0`-style: ``[x_gripper, x_ctrl, block.x0]``).
+    """
+    from microgrip.controller import SafeGrip, _noise_source, _source, controller_system
+    from microgrip.dynamics import gripper_system
+
+    dt = number("estimating_loop: dt", dt, positive=True, unit="s")
+    if not isinstance(block, ct.NonlinearIOSystem) or not hasattr(block, "x0"):
+        raise SettingError(f"estimating_loop: block must be an estimators.iosystem(...), got {show(block)}")
+    if not (isinstance(block.dt, float) and math.isclose(block.dt, dt, rel_tol=_DT_RTOL)):
+        raise SettingError(f"estimating_loop: the estimator block's dt ({block.dt} s) does not match the loop's "
+                           f"dt = {dt:g} s")
+    if not isinstance(ctrl, SafeGrip):
+        raise SettingError(f"estimating_loop: ctrl must be a SafeGrip, got {show(ctrl)}")
+    bdt = block.dt
+    plant = gripper_system(gripper, tissue, dt=bdt, nsub=nsub)
+    parts = [plant, controller_system(ctrl, gripper, dt=bdt), _source(ctrl.reference, "th4_ref", bdt),
+             _source(ctrl.excitation, "excitation", bdt), block]
+    bn = block.name
+    th2 = [["safe_grip.theta2", "gripper.theta2"], [f"{bn}.theta2", "gripper.theta2"]]
+    th4 = [["safe_grip.theta4", "gripper.theta4"], [f"{bn}.theta4", "gripper.theta4"]]
+    outlist = ["gripper.theta2", "gripper.theta4"]
+    if noise is not None:
+        table = np.asarray(noise, dtype=float)
+        if table.ndim != 2 or table.shape[1] != 2 or not np.isfinite(table).all():
+            raise SettingError(f"estimating_loop: noise must be finite, of shape (n, 2), got shape {table.shape}")
+        parts.append(_noise_source(table, bdt))
+        for c in th2:
+            c.append("angle_noise.theta2_noise")
+        for c in th4:
+            c.append("angle_noise.theta4_noise")
+        outlist = [["gripper.theta2", "angle_noise.theta2_noise"], ["gripper.theta4", "angle_noise.theta4_noise"]]
+    connections = [
+        ["gripper.tau2", "safe_grip.tau2"], ["gripper.tau4", "safe_grip.tau4"], *th2, *th4,
+        [f"{bn}.tau2", "safe_grip.tau2"], [f"{bn}.tau4", "safe_grip.tau4"],
+        ["safe_grip.th4_ref", "th4_ref_source.th4_ref"], ["safe_grip.excitation", "excitation_source.excitation"],
+    ]
+    outlist += ["safe_grip.tau2", "safe_grip.tau4", "gripper.u", "gripper.force",
+                *(f"{bn}.{o}" for o in block.output_labels)]
+    names = ["theta2", "theta4", "tau2", "tau4", "u", "force", *block.output_labels]
+    return ct.interconnect(parts, connections=connections, inplist=[], outlist=outlist, outputs=names,
+                           name="estimating_loop")
