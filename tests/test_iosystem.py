@@ -149,3 +149,58 @@ def test_unknown_or_unsuitable_estimator_is_a_setting_error():
     with pytest.raises(SettingError) as exc:
         iosystem(object(), DT)
     _one_line(exc)
+
+
+def _ekf_against_linear_kf(tau2: float, n: int = 300):
+    """The ekf block with the parameters known (log prior std 1e-9) against python-control's
+    create_estimator_iosystem on the gripper linearised at rest (zoh), same Q, R, P0, same data.
+    Returns the largest difference of the corrected jaw estimates (per state, over that state's
+    largest value) and of the covariance diagonal (relative)."""
+    from estimators.augmented import _Model
+    from microgrip.dynamics import gripper_system
+    from microgrip.params import GripperParams, Tissue
+
+    g, tis, tn = GripperParams(), Tissue(8.4e-6, 2.5e-3), 1e-13
+    lin = ct.linearize(gripper_system(g, tis), np.zeros(4), np.zeros(2), params=tis.as_params())
+    sysd = ct.c2d(ct.ss(lin.A, lin.B, lin.C[:2], lin.D[:2]), DT, "zoh")
+    # the jaws' process noise enters as 4 extra inputs (G = I) with the EKF's discrete Q
+    sysa = ct.ss(sysd.A, np.hstack([sysd.B, np.eye(4)]), sysd.C, np.hstack([sysd.D, np.zeros((2, 4))]), DT)
+    v = (tn / np.array([g.I2, g.I4])) ** 2
+    Q = np.zeros((4, 4))
+    for j in range(2):
+        Q[j, j], Q[j, j + 2], Q[j + 2, j + 2] = v[j] * DT ** 4 / 3, v[j] * DT ** 3 / 2, v[j] * DT ** 2
+        Q[j + 2, j] = Q[j, j + 2]
+    R = SIGMA ** 2 * np.eye(2)
+    P0 = np.diag([SIGMA ** 2, SIGMA ** 2, 1.0, 1.0])  # the EKF's prior: theta0 +- sigma, rates 0 +- 1 rad/s
+    kf = ct.create_estimator_iosystem(sysa, Q, R, P0=P0, control_indices=[0, 1], disturbance_indices=[2, 3, 4, 5])
+    # a constant torque: the EKF's linear torque interpolation is then the zero-order hold of c2d
+    est = create("ekf", w0=(tis.c, tis.k), log_std0=1e-9, max_log_step=None, torque_noise=tn, sigma_theta=SIGMA,
+                 substeps=4, torque_interp="linear")
+    block = iosystem(est, DT)
+    T = np.arange(n) * DT
+    tau = np.vstack([np.full(n, tau2), np.zeros(n)])
+    plant = ct.input_output_response(gripper_system(g, tis, dt=DT), T, tau, np.zeros(4), params=tis.as_params())
+    y = np.asarray(plant.outputs)[:2] + SIGMA * np.random.default_rng(5).standard_normal((2, n))
+    xb = np.asarray(ct.input_output_response(block, T, np.vstack([y, tau]), block.x0).states)
+    scale = _Model(g, (SIGMA, SIGMA), (tn, tn), (0.0, 0.0), 4).scale
+    x_ekf = xb[4:8, 1:] * scale[:, None]  # x[k|k] after the update of sample k, k = 0..n-2
+    P_ekf = xb[10:46, 1:].reshape(6, 6, -1)[:4, :4] * np.outer(scale, scale)[:, :, None]
+    xs = np.asarray(ct.input_output_response(kf, T, np.vstack([y, tau]), [np.zeros(4), P0.ravel()]).states)
+    C = sysd.C
+    x_kf, P_kf = np.empty((4, n - 1)), np.empty((4, 4, n - 1))
+    for k in range(n - 1):  # python-control's is the predictor x[k|k-1]: correct it with y[k]
+        xh, P = xs[:4, k], xs[4:, k].reshape(4, 4)
+        K = P @ C.T @ np.linalg.inv(C @ P @ C.T + R)
+        x_kf[:, k] = xh + K @ (y[:, k] - C @ xh)
+        P_kf[:, :, k] = (np.eye(4) - K @ C) @ P
+    dx = np.max(np.abs(x_ekf - x_kf), axis=1) / np.max(np.abs(x_kf), axis=1)
+    dP = max(np.max(np.abs(P_ekf[i, i] - P_kf[i, i]) / P_kf[i, i]) for i in range(4))
+    return float(np.max(dx)), float(dP)
+
+
+def test_ekf_with_known_parameters_is_python_controls_linear_kalman_filter():
+    dx, dP = _ekf_against_linear_kf(-1e-10)  # ~5e-4 rad of jaw 2
+    assert dx < 1e-4 and dP < 1e-4
+    dx_small, _ = _ekf_against_linear_kf(-1e-11)
+    # what is left is the gripper's nonlinearity (first order in the angles), not the filters
+    assert dx_small < dx / 5
