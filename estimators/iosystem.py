@@ -370,7 +370,8 @@ def estimating_loop(block: ct.NonlinearIOSystem, ctrl, gripper: GripperParams | 
     control.InterconnectedSystem
         No inputs; outputs ``theta2, theta4`` (measured, rad), ``tau2, tau4`` (N m, held over the
         sample), ``u`` (m), ``force`` (N) and the block's outputs. State: gripper, safe grip,
-        estimator (in that order; initial state :func:`loop_x0`-style: ``[x_gripper, x_ctrl, block.x0]``).
+        estimator, in that order; start it from ``[x_gripper, x_safe_grip, block.x0]`` (zeros and
+        ``block.x0`` for the grip at rest).
     """
     from microgrip.controller import SafeGrip, _noise_source, _source, controller_system
     from microgrip.dynamics import gripper_system
