@@ -27,7 +27,7 @@ import scipy.signal
 
 from .calibrate import HOLDS
 from .errors import InputError, NotIdentifiableError, SettingError
-from .kinematics import chain, deformation_rate
+from .kinematics import chain, u_dot_core
 from .params import GripperParams
 from .records import Record
 from .validation import choice, integer, number
@@ -297,7 +297,7 @@ def regression_rows(th2, th4, w2, w4, a2, a4, tau2, tau4, g: GripperParams,
         Shapes (n, m) and (n, m, 2); the columns of ``phi`` multiply c (N s/m) and k (N/m).
     """
     ch = chain(th2, th4, g)
-    ud = deformation_rate(th2, th4, w2, w4, g)
+    ud = u_dot_core(ch.s2, ch.s4, w2, w4)  # deformation_rate without a second chain()
     y_all = (g.I2 * a2 + g.c2 * w2 + g.k2 * th2 - tau2,
              g.I4 * a4 + g.c4 * w4 + g.k4 * th4 - tau4)
     phi_all = (np.column_stack([-ch.s2 * ud, -ch.s2 * ch.u]),
