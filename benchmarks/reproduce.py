@@ -74,9 +74,12 @@ def reproduce(out_dir: str | Path | None = None, methods=("rls", "kf"),
         data = simulate(tissue, SafeGrip(excitation=s.excitation), duration=s.duration, rate=s.rate,
                         rate_sensor=True, progress=progress)
         record = record_from_frame(data, gripper=gripper, source=f"paper case {case}")
-        cal = calibrate(record, gripper, hold="cubic")
+        # exact states, no noise: nothing to calibrate but the (known) torque hold, and no noise to
+        # bound (an output-error fit of 1e5 exact samples would only cost minutes)
+        cal = calibrate(record, gripper, hold="cubic", fit=False)
         for method in methods:
-            hist = run(paper_estimator(method), record, gripper, calibration=cal, derivatives="measured")
+            hist = run(paper_estimator(method), record, gripper, calibration=cal, derivatives="measured",
+                       bound=False)
             win = (hist.t >= s.window[0]) & (hist.t <= s.window[1])
             err_c = float(np.max(np.abs(hist.c[win] - tissue.c)))
             err_k = float(np.max(np.abs(hist.k[win] - tissue.k)))

@@ -194,7 +194,8 @@ def _add_bound(hist: pd.DataFrame, record: Record, gripper: GripperParams, calib
         hist[f"{p}_crlb"] = crlb[:, j]
         std = hist[f"{p}_std"].to_numpy()
         with np.errstate(invalid="ignore"):
-            low = np.isfinite(crlb[:, j]) & (std < crlb[:, j])
+            # an infinite bound (the data so far cannot determine p) makes the std infinite too
+            low = ~np.isnan(crlb[:, j]) & (std < crlb[:, j])
         low &= np.isfinite(hist[p].to_numpy())
         floored += int(low.sum())
         hist[f"{p}_std"] = np.where(low, crlb[:, j], std)
