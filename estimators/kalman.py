@@ -104,6 +104,11 @@ class KalmanRLS(RegressionEstimator):
         self._kf = kf
         self._residual = np.full(m, np.nan)
 
+    def reopen(self) -> None:
+        """Re-open P to the prior P0 I (SI units squared), keeping the estimate (after a detected change)."""
+        self._need_state()
+        self._kf.P = np.eye(2)
+
     def _need_state(self) -> None:
         if self._kf is None:
             raise EstimatorError("KalmanRLS: call reset(context) before using the estimator")

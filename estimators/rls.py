@@ -359,6 +359,11 @@ class ForgettingFactorRLS(RegressionEstimator):
         self._ud = np.array([1.0, 1.0, 0.0])
         self._residual = np.full(self._m, np.nan)
 
+    def reopen(self) -> None:
+        """Re-open P to the prior P0 I (SI units squared), keeping the estimate (after a detected change)."""
+        self._need_state()
+        self._ud = np.array([1.0, 1.0, 0.0])
+
     def _need_state(self) -> None:
         if self._theta is None:
             raise EstimatorError(f"{type(self).__name__}: call reset(context) before using the estimator")
