@@ -73,6 +73,10 @@ class Recognition:
     prob: np.ndarray  # (checkpoints, classes)
     label: tuple[str, ...]
     reason: tuple[str, ...]
+    #: The output-error fit of each model behind each checkpoint (model name -> fit; a model that
+    #: could not be fitted is absent): what a caller needs for the BIC ranking or the
+    #: Kelvin-Voigt estimate without fitting again.
+    fits: tuple[dict[str, OEFit], ...] = ()
 
     def table(self) -> pd.DataFrame:
         """``t, label, p_<class>...``."""
@@ -135,9 +139,11 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
     prob = np.zeros((len(idx), len(labels)))
     lab, why = [], []
     prev: dict[str, np.ndarray] = {}
+    all_fits: list[dict[str, OEFit]] = []
     for r, i in enumerate(idx):
         window = record.window(start, i + 1)
-        terms, kv = {}, None
+        terms, kv, fits = {}, None, {}
+        all_fits.append(fits)
         for m in models:
             try:
                 f = fit_output_error(window, g, model=m, hold=hold, start=prev.get(m, _start(m, kv, window, g)),
@@ -147,6 +153,7 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
             if m == "kelvin-voigt":
                 kv = f
             prev[m] = f.params
+            fits[m] = f
             terms[m] = _model_terms(f)
         logev = np.full(len(labels), -np.inf)
         inside = np.zeros(len(labels), dtype=bool)
@@ -184,5 +191,6 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
         else:
             lab.append(labels[top])
             why.append(f"p = {prob[r, top]:.3g}")
-    return Recognition(t=record.t[idx], labels=labels, prob=prob, label=tuple(lab), reason=tuple(why))
+    return Recognition(t=record.t[idx], labels=labels, prob=prob, label=tuple(lab), reason=tuple(why),
+                       fits=tuple(all_fits))
 
