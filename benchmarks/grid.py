@@ -312,8 +312,8 @@ class EstimatorSpec:
 #: the noise level (``r``, ``sigma_theta``). A registered estimator not listed here runs with its
 #: defaults, on every sample and every seed.
 TUNING: tuple[EstimatorSpec, ...] = (
-    EstimatorSpec("rls"),
-    EstimatorSpec("rls", label="rls-0.9995", settings=(("lam", 0.9995),)),
+    EstimatorSpec("rls", settings=(("lam", 0.99), ("p0", 1e20), ("joints", "both"))),
+    EstimatorSpec("rls", label="rls-0.9995", settings=(("lam", 0.9995), ("p0", 1e20), ("joints", "both"))),
     EstimatorSpec("kf", max_seeds=1, max_random=20, nees=True, noise_setting="r"),
     EstimatorSpec("static", max_seeds=1, max_random=20),
     EstimatorSpec("ekf", max_seeds=1, max_random=5, nees=True, angle_noise_setting="sigma_theta"),

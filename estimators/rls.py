@@ -726,10 +726,12 @@ class ForgettingFactorRLS(RegressionEstimator):
     Parameters
     ----------
     lam : float
-        Forgetting factor in (0, 1]; 1 for constant parameters. Memory ~ 1/(1 - lam) samples.
-        With the honest covariance the short memory of the default 0.99 (100 samples) shows:
-        on noisy angles sigma is tens of times the Cramér-Rao bound, where ``lam=1`` (with a
-        vague ``p0=1e60``) comes within a few times of it.
+        Forgetting factor in (0, 1]; 1 (the default) for constant parameters, the case of a held
+        sample (a change is caught by ``estimate --detect-changes``, which re-opens P). Memory
+        ~ 1/(1 - lam) samples. The paper's 0.99 remembers 100 samples: on noisy angles its sigma
+        is tens of times the Cramér-Rao bound and its error hundreds to thousands of times
+        (``benchmarks/bench_coverage.py``), where ``lam=1`` with the vague ``p0=1e60`` comes
+        within a few times of it. Defaults are for a user's record; ``paper()`` is the paper's.
     p0 : float
         Initial covariance ``P0 = p0 I`` of (c, k), SI units squared, relative to a unit residual
         variance (N m)^2 as in the paper. Any value in (0, 1e200] is handled soundly. The honest
@@ -745,9 +747,10 @@ class ForgettingFactorRLS(RegressionEstimator):
         Capped directional forgetting (True, default: the covariance never exceeds P0) or the
         paper's exponential forgetting (False); see the module docstring.
     joints : {'both', '1', '2'}
-        Regression rows consumed: both joints stacked (default), or one. The rows are weighted
-        equally; jaw 4 moves ~20 times less than jaw 2, so at the same SNR joint 1's row is ~20
-        times noisier and '2' alone is often better. :class:`estimators.kalman.KalmanRLS`
+        Regression rows consumed: joint 2's alone (default), joint 1's, or both stacked. The rows
+        are weighted equally; jaw 4 moves ~20 times less than jaw 2, so at the same SNR joint 1's
+        row is ~20 times noisier: stacked, it biases c (0 of 16 seeds covered at 40 dB, where
+        joint 2 alone covers about as claimed). :class:`estimators.kalman.KalmanRLS`
         weights the rows by their estimated noise instead.
     covariance : {'hac', 'p'}
         What :attr:`covariance` reports: 'hac' (default), the error propagation of this
@@ -765,8 +768,8 @@ class ForgettingFactorRLS(RegressionEstimator):
     ``ForgettingFactorRLS.paper()`` is the paper's recursion.
     """
 
-    def __init__(self, *, lam: float = 0.99, p0: float = 1e20, w0: tuple[float, float] = (1e-9, 1e-7),
-                 windup_guard: bool = True, joints: str = "both", covariance: str = "hac",
+    def __init__(self, *, lam: float = 1.0, p0: float = 1e60, w0: tuple[float, float] = (1e-9, 1e-7),
+                 windup_guard: bool = True, joints: str = "2", covariance: str = "hac",
                  bandwidth: int | None = None) -> None:
         lam = _number("ForgettingFactorRLS.lam", lam)
         if not 0.0 < lam <= 1.0:

@@ -23,7 +23,7 @@ def _regression(w, n, seed):
 
 @pytest.mark.parametrize("method", ["rls", "kf"])
 def test_reopen_restores_the_prior_covariance_and_keeps_the_estimate(method):
-    est = estimators.create(method)
+    est = estimators.create(method, joints="both")  # the synthetic rows are both joints'
     est.reset(CTX)
     p0 = est.covariance.copy()
     est.run_batch(*_regression(W_A, 2000, 1))
@@ -38,7 +38,7 @@ def test_reopen_restores_the_prior_covariance_and_keeps_the_estimate(method):
 def test_detection_alarms_once_after_a_switch_and_the_estimate_follows(method):
     ya, pa = _regression(W_A, 2500, 2)
     yb, pb = _regression(W_B, 2500, 3)
-    est = estimators.create(method)
+    est = estimators.create(method, joints="both")  # the synthetic rows are both joints'
     est.reset(CTX)
     res, alarms = _run_detecting(est, (np.concatenate([ya, yb]), np.concatenate([pa, pb])), Detector(), 1e-4)
     assert alarms.size >= 1 and 2500 <= alarms[0] < 2500 + 200  # within 20 ms, no alarm before the switch

@@ -39,6 +39,7 @@ def _random_regression(n, m, seed, scale=1.0):
 
 
 def _fresh(**kw):
+    kw.setdefault("joints", "both")  # these tests feed both joints' rows (the default is joint 2 alone)
     e = ForgettingFactorRLS(**kw)
     e.reset(CTX)
     return e

@@ -44,7 +44,7 @@ def record(kind, scale, seed=0):
 
 
 def run(p0, lam, scale, kind, guard):
-    est = ForgettingFactorRLS(lam=lam, p0=p0, windup_guard=guard, covariance="p")  # the U-D P itself
+    est = ForgettingFactorRLS(lam=lam, p0=p0, windup_guard=guard, joints="both", covariance="p")  # the U-D P itself
     est.reset(CTX)
     return est, est.run_batch(*record(kind, scale))
 

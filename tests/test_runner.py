@@ -63,7 +63,7 @@ class Echo(StateEstimator):
 
 
 def test_history_schema(data):
-    h = run(ForgettingFactorRLS(), data, derivatives="measured")
+    h = run(ForgettingFactorRLS(joints="both"), data, derivatives="measured")
     assert list(h.columns) == [*BASE, "residual_1", "residual_2", "c_crlb", "k_crlb"]
     assert len(h) == data.n
     # the stated sigma is never below the record's Cramer-Rao bound
@@ -123,7 +123,7 @@ def test_bad_arguments(data):
 
 def test_single_updates_and_context():
     ctx = Context(GripperParams(), 1e-4)
-    est = ForgettingFactorRLS()
+    est = ForgettingFactorRLS(joints="both")
     est.reset(ctx)
     est.update(np.zeros(2), np.zeros((2, 2)))
     np.testing.assert_array_equal(est.residual, [0.0, 0.0])
