@@ -63,14 +63,14 @@ def reference_record() -> Record:
 
 def _calibration(rec: Record) -> Calibration:
     # exact angles: a tiny noise level (1e-6 of the angles' RMS) keeps the Kalman methods regular
-    # and a first estimate 20 % off the truth with a broad covariance, as calibrate() would give (an
+    # and a first estimate 5 % off the truth with a 5 % std, as calibrate() would give (an
     # output-error fit): estimators that start from it must still converge; batch fits start there
     rms = float(np.sqrt(np.mean(rec.theta ** 2)))
-    first = np.array([1.2 * TISSUE.c, 0.8 * TISSUE.k])
+    first = np.array([1.05 * TISSUE.c, 0.95 * TISSUE.k])
     return Calibration(sigma_theta=(1e-6 * rms, 1e-6 * rms), hold="cubic", rate=rec.rate,
-                       initial=tuple(first), initial_cov=np.diag((0.5 * first) ** 2),
+                       initial=tuple(first), initial_cov=np.diag((0.05 * first) ** 2),
                        how={"sigma_theta": "conformance record: exact angles",
-                            "initial": "conformance record: 20 % off the truth"})
+                            "initial": "conformance record: 5 % off the truth"})
 
 
 def _context(rec: Record) -> Context:

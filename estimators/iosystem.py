@@ -15,9 +15,11 @@ matters between calls (``tests/test_iosystem.py`` checks this by stepping from o
 with other states in between). The first ``2 p`` entries of the state are the read-out (the
 estimate and its std after the last absorbed sample), which the output function returns as it
 is: python-control evaluates outputs several times a sample in an interconnection, updates
-once. Packers exist for ``rls``, ``kf`` (regression kind) and ``ekf``, ``ukf`` (state kind);
-batch estimators (``oe``, ``static``) need the whole record and cannot be causal blocks, and a
-user estimator without a packer is refused (a SettingError) rather than run with a hidden state.
+once. Packers exist for ``rls`` and ``kf`` (regression kind; their honest-covariance sums
+included); the augmented filters ``ekf``, ``ukf`` are not blocks yet (their state holds a
+variable-length start-up buffer and the integrator's workspace). Batch estimators (``oe``,
+``static``) need the whole record and cannot be causal blocks. Anything without a packer is
+refused (a SettingError) rather than run with a hidden state.
 
 Timing. At sample k the block's output is the read-out of its state x_k, i.e. the estimate
 after the samples it has absorbed *before* k (a one-sample delay, as any discrete block without
@@ -51,7 +53,6 @@ from microgrip.params import GripperParams
 from microgrip.regressors import Differentiator, held_torque, joint_rows, regression_rows
 from microgrip.validation import number, show
 
-from .augmented import AugmentedEKF, AugmentedUKF
 from .base import Context, Estimator, RegressionEstimator, StateEstimator, create
 from .kalman import KalmanRLS
 from .rls import ForgettingFactorRLS
@@ -75,83 +76,59 @@ class _Packer:
     unpack: Callable[[Estimator, np.ndarray], None]
 
 
-def _rls_packer(est: ForgettingFactorRLS) -> _Packer:
-    m = est._m
+def _array_packer(prefix: str, est: Estimator, attrs: tuple[str, ...]) -> _Packer:
+    """Pack the named array attributes of ``est`` (as they are after ``reset``), in order; integer
+    arrays (ring-buffer heads and counts, far below 2^53) travel as exact floats."""
+    shapes = [(a, np.shape(_get(est, a)), np.asarray(_get(est, a)).dtype) for a in attrs]
 
     def pack(e):
-        return np.concatenate([e._theta, e._ud, e._residual])
+        return np.concatenate([np.asarray(_get(e, a), float).ravel() for a, _, _ in shapes])
 
     def unpack(e, v):
-        e._theta = v[0:2].copy()
-        e._ud = v[2:5].copy()
-        e._residual = v[5:5 + m].copy()
+        i = 0
+        for a, shape, dtype in shapes:
+            size = int(np.prod(shape, dtype=np.int64))
+            _set(e, a, v[i:i + size].reshape(shape).astype(dtype, copy=True))
+            i += size
 
-    names = ("rls_theta_c", "rls_theta_k", "rls_d1", "rls_d2", "rls_u12", *(f"rls_residual_{j + 1}" for j in range(m)))
+    names = tuple(f"{prefix}{a.strip('_').replace('.', '_')}_{j}" for a, shape, _ in shapes
+                  for j in range(int(np.prod(shape, dtype=np.int64))))
     return _Packer(names, pack, unpack)
+
+
+def _get(obj, dotted: str):
+    for part in dotted.split("."):
+        obj = obj.__dict__[part]  # the packers name attributes explicitly: no getattr fall-backs
+    return obj
+
+
+def _set(obj, dotted: str, value) -> None:
+    *path, last = dotted.split(".")
+    for part in path:
+        obj = obj.__dict__[part]
+    setattr(obj, last, value)
+
+
+#: Every attribute an update of the honest covariance reads (Newey-West sums and rings; the
+#: Bartlett weights are constants of the bandwidth and stay in the block's private estimator).
+_HAC = ("_hac", "_ring", "_rmeta", "_qacc", "_qring", "_qmeta")
+
+
+def _rls_packer(est: ForgettingFactorRLS) -> _Packer:
+    return _array_packer("rls", est, ("_theta", "_ud", "_residual", *_HAC))
 
 
 def _kf_packer(est: KalmanRLS) -> _Packer:
-    m = est._m
-
-    def pack(e):
-        return np.concatenate([e._kf.x[:, 0], e._kf.P.ravel(), e._residual])
-
-    def unpack(e, v):
-        e._kf.x = v[0:2].reshape(2, 1).copy()
-        e._kf.P = v[2:6].reshape(2, 2).copy()
-        e._residual = v[6:6 + m].copy()
-
-    names = ("kf_x_c", "kf_x_k", "kf_P11", "kf_P12", "kf_P21", "kf_P22", *(f"kf_residual_{j + 1}" for j in range(m)))
-    return _Packer(names, pack, unpack)
+    lrv = ("_r", "_lrv", "_lrv_ring", "_lrv_meta") if est.__dict__.get("_lrv") is not None else ("_r",)
+    return _array_packer("kf", est, ("_kf.x", "_kf.P", "_residual", *lrv, *_HAC))
 
 
-def _augmented_packer(est) -> _Packer:
-    """EKF/UKF: the filter's (x, P) (scaled units), the previous sample's time and torque, the
-    torque history of the cubic interpolation (0-2 samples, a count), the residual; the UKF's
-    propagated sigma points too (its update reads them)."""
-    nx = 6
-    ukf = isinstance(est, AugmentedUKF)
-    nsig = est._filter.sigmas_f.size if ukf else 0
-
-    def pack(e):
-        f = e._filter
-        hist = np.zeros(4)
-        hh = np.zeros(2)
-        for i, (tau, h) in enumerate(zip(e._tau_hist, e._h_hist, strict=True)):
-            hist[2 * i:2 * i + 2] = tau
-            hh[i] = h
-        parts = [np.ravel(f.x), np.ravel(f.P), [e._t_prev], e._tau_prev, [len(e._tau_hist)], hist, hh, e._residual]
-        if ukf:
-            parts.append(f.sigmas_f.ravel())
-        return np.concatenate([np.asarray(p, float) for p in parts])
-
-    def unpack(e, v):
-        f = e._filter
-        x = v[0:nx].copy()
-        f.x = x if ukf else x.reshape(nx, 1)
-        f.P = v[nx:nx + nx * nx].reshape(nx, nx).copy()
-        i = nx + nx * nx
-        e._t_prev = float(v[i])
-        e._tau_prev = v[i + 1:i + 3].copy()
-        count = int(v[i + 3])
-        e._tau_hist = tuple(v[i + 4 + 2 * j:i + 6 + 2 * j].copy() for j in range(count))
-        e._h_hist = tuple(float(v[i + 8 + j]) for j in range(count))
-        e._residual = v[i + 10:i + 12].copy()
-        if ukf:
-            f.sigmas_f = v[i + 12:i + 12 + nsig].reshape(f.sigmas_f.shape).copy()
-
-    names = (*(f"x{j}" for j in range(nx)), *(f"P{r}{q}" for r in range(nx) for q in range(nx)), "t_prev",
-             "tau2_prev", "tau4_prev", "n_hist", "tau2_h1", "tau4_h1", "tau2_h2", "tau4_h2", "h1", "h2",
-             "residual_1", "residual_2", *(f"sigma{j}" for j in range(nsig)))
-    prefix = "ukf_" if ukf else "ekf_"
-    return _Packer(tuple(prefix + n for n in names), pack, unpack)
-
-
+# The augmented filters (ekf, ukf) are not blocks yet: their state includes the initial window's
+# sample buffer (variable length) and the integrator's Newton workspace, which a flat vector does
+# not hold without changing their numbers; they are refused rather than run with a hidden state.
 _PACKERS: dict[type, Callable[[Estimator], _Packer]] = {
     ForgettingFactorRLS: _rls_packer,
     KalmanRLS: _kf_packer,
-    AugmentedEKF: _augmented_packer,
-    AugmentedUKF: _augmented_packer,
 }
 
 
@@ -216,7 +193,7 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
     ----------
     estimator : Estimator or str
         A registered estimator's name (default settings) or an instance (cloned: the block does
-        not touch it). Supported: ``rls``, ``kf``, ``ekf``, ``ukf``.
+        not touch it). Supported: ``rls``, ``kf``.
     dt : float
         Sample period, s: the block's timebase; must match the calibration's rate and the other
         blocks' timebase.
