@@ -295,7 +295,7 @@ COVARIANCES = ("hac", "p")
 HAC = 7
 
 
-#: Points of the differentiator's central difference (5 unless it declares ``stencil``).
+#: Points of the Differentiator's central difference of the smoothed angles (savgol 5 points, order 4).
 _STENCIL = 5
 
 
@@ -307,7 +307,7 @@ def default_bandwidth(dt: float) -> int:
     linearly to zero at the bandwidth, so twice that keeps the weight on its support >= 1/2.
     """
     d = Differentiator()
-    return 2 * d.window_samples(dt) + int(getattr(d, "stencil", _STENCIL))
+    return 2 * d.window_samples(dt) + _STENCIL
 
 
 def hac_state(bandwidth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
