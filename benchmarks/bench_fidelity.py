@@ -27,6 +27,7 @@ cores); ``--quick`` is 5 samples x 2 loops at 40 dB, 10 kHz, 1 s, 2 seeds (minut
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 import time
 import warnings
@@ -74,11 +75,14 @@ def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, see
 
     base = {"sample": sample, "loop": loop, "snr_db": snr, "rate_hz": rate, "seed": seed, "c_true": tissue.c,
             "k_true": tissue.k, "failure": "", "skipped": ""}
+    # one independent noise draw per (sample, loop, SNR, rate, seed): with one seed for every cell the
+    # records would share their noise, and coverage over them would count a handful of draws
+    noise_seed = int.from_bytes(hashlib.sha256(f"{sample}|{loop}|{snr}|{rate}|{seed}".encode()).digest()[:4], "big")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             df = simulate(tissue, controller(loop, seed), duration=duration, rate=rate,
-                          noise=Noise.angles(snr, seed=seed))
+                          noise=Noise.angles(snr, seed=noise_seed))
             rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]], source=f"{sample} {loop}")
     except MicrogripError as exc:
         return [{**base, "estimator": "-", "skipped": f"{type(exc).__name__}: {exc}"}]
