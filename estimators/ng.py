@@ -1,0 +1,73 @@
+"""Normalised-gradient estimator of (c, k): ``ng`` (MATLAB's recursiveLS ``'NormalizedGradient'``).
+
+The follow-up paper on this gripper (Actuators 2018, 7(4):74) updates the estimate along the
+instantaneous gradient of the squared residual, normalised by the regressor's energy::
+
+    w <- w + mu phi e / (eps + phi^T phi),    e = y - phi^T w
+
+In SI units the two columns of phi differ by two decades or more (see :mod:`estimators.gradient`),
+so that step would move c almost alone and ``eps`` would have no meaning across records. Here
+the step is taken in the coordinates in which each column has unit mean square,
+``Gamma = diag(n / sum phi_c^2, n / sum phi_k^2)`` (running means over the rows seen so far)::
+
+    w <- w + mu Gamma phi e / (eps + phi^T Gamma phi)     (dimensionless mu, eps)
+
+Normalised, the error contracts along ``Gamma phi`` by ``1 - mu phi^T Gamma phi / (eps + phi^T
+Gamma phi)``, in ``(-1, 1]`` for ``0 < mu < 2`` whatever the data and whatever the (positive)
+Gamma. The memory is ~``1 / mu`` rows along each excited direction. The honest covariance and
+the rest of the machinery are shared with ``gradient`` (:mod:`estimators.gradient`).
+"""
+
+from __future__ import annotations
+
+from .base import EstimatorError, register
+from .gradient import GradientFamily
+from .rls import _number
+
+__all__ = ["NormalisedGradient"]
+
+
+@register("ng")
+class NormalisedGradient(GradientFamily):
+    """Normalised gradient of (c, k), in column-normalised coordinates (module docstring).
+
+    Parameters
+    ----------
+    mu : float
+        Dimensionless step in (0, 2). Default 0.01: a memory of ~100-200 samples per excited
+        direction (10-20 ms at 10 kHz), so a start decades off is forgotten within ~0.1 s of
+        excitation; smaller steps average more noise and converge more slowly.
+    eps : float
+        Regulariser of the normalisation, >= 0, in the normalised units (``phi^T Gamma phi`` ~ 2
+        on average): default 1e-6, which only matters at rest (no excitation, no step).
+    p0 : float
+        Prior variance of ``w0`` for the honest covariance, SI units squared (the recursion does
+        not use it). Default 1: sigma 1 N s/m and 1 N/m, a hundred times the most viscous and
+        the stiffest samples of the paper's table, so any tissue is inside it; it is forgotten
+        as the start is (a vaguer p0 keeps sigma meaninglessly large for longer: 1e20 still
+        dominates sigma after 5000 samples of ``ng``).
+    w0 : (float, float)
+        Initial (c N s/m, k N/m).
+    joints : {'2', '1', 'both'}
+        Regression rows consumed (default '2', as for ``rls``).
+    bandwidth : int, optional
+        Newey-West bandwidth of the honest covariance, samples; default
+        :func:`estimators.rls.default_bandwidth` of the record's sample period.
+    """
+
+    _normalised = True
+    _owner = "NormalisedGradient"
+
+    def __init__(self, *, mu: float = 0.01, eps: float = 1e-6, p0: float = 1.0,
+                 w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "2", bandwidth: int | None = None) -> None:
+        mu = _number("NormalisedGradient.mu", mu)
+        if not 0.0 < mu < 2.0:
+            raise EstimatorError(f"NormalisedGradient.mu must be in (0, 2), got {mu!r}")
+        eps = _number("NormalisedGradient.eps", eps)
+        if eps < 0.0:
+            raise EstimatorError(f"NormalisedGradient.eps must be >= 0, got {eps!r}")
+        self._settings = {"mu": mu, "eps": eps, **self._common(p0, w0, joints, bandwidth)}
+        self._w = None
+
+    def _step(self) -> tuple[float, float]:
+        return self._settings["mu"], self._settings["eps"]
