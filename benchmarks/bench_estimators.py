@@ -23,20 +23,22 @@ import pandas as pd
 from filterpy.kalman import KalmanFilter
 
 import estimators
-from estimators import Context, Sample, create
+from estimators import BatchEstimator, Context, RegressionEstimator, create
+from estimators.calibration import calibrate
 from microgrip.controller import OpenLoop
 from microgrip.measure import Noise
 from microgrip.params import GripperParams, Tissue
-from microgrip.regressors import DERIVATIVE_COLUMNS, build_regression
+from microgrip.records import DERIVATIVE_COLUMNS, record_from_frame
+from microgrip.regressors import build_regression
 from microgrip.signals import Multisine
 from microgrip.simulate import simulate
 
 
-def _data(n: int) -> pd.DataFrame:
+def _data(n: int):
     duration = (n + 200) / 10_000.0
     df = simulate(Tissue(3e-5, 8e-4), OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10)),
                   duration=duration, noise=Noise.angles(40, seed=0))
-    return df.drop(columns=list(DERIVATIVE_COLUMNS))
+    return record_from_frame(df.drop(columns=[c for c in DERIVATIVE_COLUMNS if c in df]), source="bench_estimators")
 
 
 def _filterpy_baseline(y: np.ndarray, phi: np.ndarray) -> float:
@@ -54,39 +56,37 @@ def _filterpy_baseline(y: np.ndarray, phi: np.ndarray) -> float:
     return time.perf_counter() - t0
 
 
-def _time_estimator(name: str, df: pd.DataFrame, reg_cache: dict, n: int, n_slow: int) -> tuple[int, float, str]:
+class _Skipped(Exception):
+    """An estimator without an update rate to measure."""
+
+
+def _time_estimator(name: str, rec, reg_cache: dict, n: int, n_slow: int) -> tuple[int, float, str]:
     est = create(name)
-    dt = float(df["t"].iloc[1] - df["t"].iloc[0])
-    ctx = Context(GripperParams(), dt, (float(df["theta2"].iloc[0]), float(df["theta4"].iloc[0])))
-    if est.uses_regressors:
-        joints = getattr(est, "joints", "both")
-        if joints not in reg_cache:
-            reg_cache[joints] = build_regression(df, joints=joints)
-        reg = reg_cache[joints]
+    if isinstance(est, BatchEstimator):
+        raise _Skipped("a batch estimator (fit on the whole record): no update rate")
+    # the model-free noise floor only (no output-error fit): what the settings left at None need
+    ctx = Context(GripperParams(), rec.dt, (float(rec.theta[0, 0]), float(rec.theta[0, 1])),
+                  calibrate(rec, hold="cubic", fit=False))
+    if isinstance(est, RegressionEstimator):
+        if est.joints not in reg_cache:
+            reg_cache[est.joints] = build_regression(rec, joints=est.joints)
+        reg = reg_cache[est.joints]
         Y, Phi = reg.y[:n], reg.phi[:n]
-        batch = getattr(est, "run_batch", None)
-        if callable(batch):
-            est.reset(ctx)
-            batch(Y[:10], Phi[:10])  # compile / warm up
-            est.reset(ctx)
-            t0 = time.perf_counter()
-            batch(Y, Phi)
-            return len(Y), time.perf_counter() - t0, "batch"
-        m = min(n_slow, len(Y))
-        samples = [Sample(reg.t[i], np.zeros(2), np.zeros(2), Y[i], Phi[i]) for i in range(m)]
-    else:
-        th = df[["theta2", "theta4"]].to_numpy()
-        tau = df[["tau2", "tau4"]].to_numpy()
-        t = df["t"].to_numpy()
-        m = min(n_slow, len(t))
-        samples = [Sample(t[i], th[i], tau[i]) for i in range(m)]
+        est.reset(ctx)
+        est.run_batch(Y[:10], Phi[:10])  # compile / warm up
+        est.reset(ctx)
+        t0 = time.perf_counter()
+        est.run_batch(Y, Phi)
+        return len(Y), time.perf_counter() - t0, "batch"
+    m = min(n_slow, rec.n)
+    samples = [(float(rec.t[i]), rec.theta[i], rec.tau[i]) for i in range(m)]
     est.reset(ctx)
     for s in samples[:5]:
-        est.update(s)  # warm up
+        est.update(*s)  # warm up
     est.reset(ctx)
     t0 = time.perf_counter()
     for s in samples:
-        est.update(s)
+        est.update(*s)
     return len(samples), time.perf_counter() - t0, "update loop"
 
 
@@ -97,9 +97,9 @@ def main(argv=None) -> pd.DataFrame:
     ap.add_argument("--n-slow", type=int, default=5_000,
                     help="samples for update()-loop and state estimators (default 5000)")
     args = ap.parse_args(argv)
-    df = _data(args.n)
+    rec = _data(args.n)
     reg_cache: dict = {}
-    reg1 = build_regression(df, joints="1")
+    reg1 = build_regression(rec, joints="1")
     n_base = min(args.n, 20_000, len(reg1.y))
     base_s = _filterpy_baseline(reg1.y[:n_base], reg1.phi[:n_base, 0])
     base_rate = n_base / base_s
@@ -108,12 +108,15 @@ def main(argv=None) -> pd.DataFrame:
              "note": ""}]
     for name in estimators.available():
         try:
-            n_upd, wall, path = _time_estimator(name, df, reg_cache, args.n, args.n_slow)
+            n_upd, wall, path = _time_estimator(name, rec, reg_cache, args.n, args.n_slow)
+        except _Skipped as why:
+            rows.append({"estimator": name, "path": "skipped", "note": str(why)})
+            continue
         except Exception as exc:  # one failing estimator must not hide the others' figures
             rows.append({"estimator": name, "path": "failed", "note": f"{type(exc).__name__}: {exc}"[:120]})
             continue
         est = create(name)
-        m = len(reg_cache[getattr(est, "joints", "both")].y[0]) if est.uses_regressors else math.nan
+        m = reg_cache[est.joints].y.shape[1] if isinstance(est, RegressionEstimator) else math.nan
         rate = n_upd / wall
         rows.append({"estimator": name, "path": path, "rows_per_update": m, "n_updates": n_upd, "wall_s": wall,
                      "updates_per_s": rate, "ratio_vs_filterpy": rate / base_rate, "note": ""})
