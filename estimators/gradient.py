@@ -243,10 +243,13 @@ class Gradient(GradientFamily):
     gain : float
         Dimensionless gain in (0, 1): the step is ``gain Gamma phi e`` with
         ``Gamma = diag(1 / max phi_c^2, 1 / max phi_k^2)`` (peaks so far, (m^2/s)^-2 and
-        (m^2)^-2), so ``phi^T Gamma phi <= 2`` and every gain below 1 is stable. Default 0.02: a
-        memory of ~50 / (mean of ``phi^T Gamma phi``) rows along each excited direction, a few
-        hundred samples for a multisine (crest factor ~2-3): the start is forgotten within
-        ~0.1 s at 10 kHz. Smaller gains average more noise and converge more slowly.
+        (m^2)^-2), so ``phi^T Gamma phi <= 2`` and every gain below 1 is stable. Default 0.012: a
+        memory of ~80 / (mean of ``phi^T Gamma phi``) rows along each excited direction, a few
+        hundred samples for a multisine (crest factor ~2-3): from the default start (decades
+        off) it is within 1 % after 0.6 s of the multisine at 10 kHz on exact data (the
+        conformance record), and on 6 seeded 4 s, 40 dB records its error at the end was ~9 (c)
+        and ~8 (k) times the Cramér-Rao bound. Smaller gains come closer to the bound on long
+        records (0.005: ~5 and ~4) but converge more slowly (0.005: 14 % off after 0.6 s).
     p0 : float
         Prior variance of ``w0`` for the honest covariance, SI units squared (the recursion does
         not use it). Default 1: sigma 1 N s/m and 1 N/m, a hundred times the most viscous and
@@ -265,7 +268,7 @@ class Gradient(GradientFamily):
     _normalised = False
     _owner = "Gradient"
 
-    def __init__(self, *, gain: float = 0.02, p0: float = 1.0, w0: tuple[float, float] = (1e-9, 1e-7),
+    def __init__(self, *, gain: float = 0.012, p0: float = 1.0, w0: tuple[float, float] = (1e-9, 1e-7),
                  joints: str = "2", bandwidth: int | None = None) -> None:
         gain = _number("Gradient.gain", gain)
         if not 0.0 < gain < 1.0:

@@ -14,7 +14,12 @@ the step is taken in the coordinates in which each column has unit mean square,
 
 Normalised, the error contracts along ``Gamma phi`` by ``1 - mu phi^T Gamma phi / (eps + phi^T
 Gamma phi)``, in ``(-1, 1]`` for ``0 < mu < 2`` whatever the data and whatever the (positive)
-Gamma. The memory is ~``1 / mu`` rows along each excited direction. The honest covariance and
+Gamma. The memory is ~``(1 + eps / 2) / mu`` rows along each excited direction.
+
+Measured (6 seeded 4 s, 10 kHz, 40 dB records of Tissue(3e-5, 8e-4) under the multisine, joint 2):
+with the defaults the RMS error at the end is ~6 times the Cramér-Rao bound for c and for k
+(``rls`` ~4 and ~1, ``window`` ~3 and ~1, ``gradient`` ~9 and ~8), and its honest sigma is of
+the size of its error. The honest covariance and
 the rest of the machinery are shared with ``gradient`` (:mod:`estimators.gradient`).
 """
 
@@ -34,12 +39,15 @@ class NormalisedGradient(GradientFamily):
     Parameters
     ----------
     mu : float
-        Dimensionless step in (0, 2). Default 0.01: a memory of ~100-200 samples per excited
-        direction (10-20 ms at 10 kHz), so a start decades off is forgotten within ~0.1 s of
-        excitation; smaller steps average more noise and converge more slowly.
+        Dimensionless step in (0, 2). Default 0.003: a memory of ~1000 samples per excited
+        direction (0.1 s at 10 kHz), so a start decades off is forgotten within ~1 s of
+        excitation at 10 kHz; larger steps follow a change faster and average less noise.
     eps : float
         Regulariser of the normalisation, >= 0, in the normalised units (``phi^T Gamma phi`` ~ 2
-        on average): default 1e-6, which only matters at rest (no excitation, no step).
+        on average). Default 1: the classic ``1 + phi^T Gamma phi`` normaliser of adaptive
+        control. A small eps gives the rows near a zero crossing of the excitation, which are
+        mostly noise, a full step: on 40 dB records eps = 1e-6 was 2-3 times further from the
+        bound than eps = 1 (6 seeds, same mu).
     p0 : float
         Prior variance of ``w0`` for the honest covariance, SI units squared (the recursion does
         not use it). Default 1: sigma 1 N s/m and 1 N/m, a hundred times the most viscous and
@@ -58,7 +66,7 @@ class NormalisedGradient(GradientFamily):
     _normalised = True
     _owner = "NormalisedGradient"
 
-    def __init__(self, *, mu: float = 0.01, eps: float = 1e-6, p0: float = 1.0,
+    def __init__(self, *, mu: float = 0.003, eps: float = 1.0, p0: float = 1.0,
                  w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "2", bandwidth: int | None = None) -> None:
         mu = _number("NormalisedGradient.mu", mu)
         if not 0.0 < mu < 2.0:

@@ -122,7 +122,7 @@ def test_window_reopen_forgets_the_old_sample():
 @pytest.mark.parametrize("cls, kw", [(NormalisedGradient, {}), (NormalisedGradient, {"mu": 1.0}),
                                      (Gradient, {}), (Gradient, {"gain": 0.5})])
 def test_gradients_converge_on_exact_data(cls, kw):
-    Y, Phi = _regression(20_000, 1, seed=7)
+    Y, Phi = _regression(60_000, 1, seed=7)
     est = _fresh(cls, **kw)
     res = est.run_batch(Y, Phi)
     np.testing.assert_allclose(res.estimate[-1], TRUTH, rtol=1e-6)
@@ -164,7 +164,7 @@ def test_gradient_covariance_is_honest(cls):
 @pytest.mark.parametrize("cls", [NormalisedGradient, Gradient])
 def test_gradient_reopen_keeps_the_estimate_and_reopens_sigma(cls):
     Y, Phi = _regression(4000, 1, seed=10)
-    est = _fresh(cls)
+    est = _fresh(cls, **({"mu": 0.05} if cls is NormalisedGradient else {"gain": 0.1}))
     est.run_batch(Y, Phi)
     w = est.estimate
     est.reopen()
