@@ -1,4 +1,4 @@
-"""Errors-in-variables-free recursive least squares: ``iv``.
+"""Recursive least squares without the errors-in-variables bias: ``iv`` (:class:`InstrumentalVariableRLS`).
 
 The regressors of paper eqs (7)-(8) are *derived* from the noisy angles: the deformation rate u'
 and the deformation u in phi carry the differentiated angle noise, and y carries the same noise
@@ -8,51 +8,62 @@ in variables): ``E[phi phi^T]`` is inflated by the noise covariance ``N`` of phi
 
     w_LS -> (A + N)^-1 (A w + n)            (A = sum of the noise-free phi phi^T)
 
-which attenuates c towards 0 by ``N_cc / A_cc``: on a 40 dB, 10 kHz record of a viscous sample
-the plain estimate is ~1900 Cramér-Rao standard deviations low (``benchmarks/
-bench_regression.py``). A closed loop adds nothing the delayed instruments below cannot handle
-(the torques depend on past noise only), but the held torque of a digital controller does
-(see Notes).
+which attenuates c towards 0 by about ``N_cc / A_cc``. Measured (``benchmarks/bench_iv.py``, 4 s,
+10 kHz, 40 dB, angles only, bias = mean error over seeds in units of the record's output-error
+CRLB): plain ``rls`` is -370 CRLB on c of a viscous sample (c = 3e-3 N s/m, 5 % low; its honest
+sigma covers 0 of the seeds), -2.5 on an elastic one, -3 under the digital safe grip.
 
 Two remedies, both recursive, both in information form (the 2x2 normal equations accumulated
 and solved at every sample: exact, O(1) per sample, the batch path runs the same kernel):
 
 ``method='bc'`` (default): bias-compensated least squares (Stoica & Söderström's BCLS). The noise
     moments are known: the angle noise is white with the calibrated ``sigma_theta``
-    (:class:`~microgrip.calibrate.Calibration`), and every term of the regression is a known
-    linear filter of it (the Savitzky-Golay smoothing ``g0`` and its stencil derivatives ``g1``,
-    ``g2``, :class:`~microgrip.regressors.Differentiator`), through the kinematics at the
-    operating point (``s2``, ``s4``; first order in the noise). Per sample and row, with
-    ``G_ab = <g_a, g_b>`` (``G_01 = G_12 = 0`` by symmetry), ``S_u = s2^2 sigma2^2 + s4^2
-    sigma4^2``::
+    (:class:`~microgrip.calibrate.Calibration`, model-free), and every term of the regression
+    is a known linear filter of it (the Savitzky-Golay smoothing ``g0`` and its stencil
+    derivatives ``g1``, ``g2``, :class:`~microgrip.regressors.Differentiator`), through the
+    kinematics at the operating point (``s2``, ``s4``; first order in the noise). Per sample and
+    row, with ``G_ab = <g_a, g_b>`` (``G_01 = G_12 = 0`` by symmetry), ``S_u = s2^2 sigma2^2 +
+    s4^2 sigma4^2``::
 
         N = s^2 diag(S_u G11, S_u G00)                       s = s2 (joint 1), s4 (joint 2)
         n_joint1 = -s2 (s2 c2 sigma2^2 G11, s2 sigma2^2 (I2 G02 + k2 G00))
         n_joint2 =  s4 (-s4 c4 sigma4^2 G11, -s4 sigma4^2 (I4 G02 + k4 G00))
 
     and ``w = (sum phi phi^T - N_t)^-1 (sum phi y - n_t)`` (with the prior ``P0^-1 = I / p0``).
-    It removes the bias without the variance IV pays (same standard deviation as LS within a
-    few %).
+    This is the instrument-free limit of IV: it subtracts the noise's contribution instead of
+    decorrelating it, so it keeps the variance of least squares (same sigma as ``rls`` in the
+    benchmark) and removes the bias: viscous c -2.4 CRLB (t = -0.6, not significant), elastic
+    +0.6, digital grip +1.7 (t = 1.6) over 10 seeds. It is the default because it removes the
+    bias at no cost in variance.
 ``method='delayed'``: instrumental variables with the regressor ``delay`` samples earlier as
     instrument, ``w = (sum zeta phi^T)^-1 sum zeta y``, ``zeta_t = phi_t-delay``. The noise of
     the regression at t reaches back and forth by half the filter's support; an instrument
     older than the whole support is uncorrelated with it, and correlated with phi through the
-    (slow) excitation. It needs no noise level, but it pays in variance (3-10 x LS here: the
-    instrument decorrelates from phi at the high frequencies where c shows).
+    (slow) excitation. It needs no noise level, and it stays consistent in a closed loop (a
+    causal controller makes the true regressor depend on *past* noise, which 'bc''s moments do
+    not model, but an instrument older than the support still sees none of the noise at t). It
+    pays in variance: sigma 1.5-6 times ``rls``'s in the benchmark (the instrument decorrelates
+    from phi at the high frequencies where c shows).
 
-Covariance: the honest covariance of :mod:`estimators.rls` for this recursion,
-``Q (I / p0 + S) Q^T`` with ``Q`` the inverse of the (compensated) normal matrix and ``S`` the
-Newey-West sum of the centred scores ('bc': ``phi e - (n - N w)``; 'delayed': ``zeta e``) at
-the current estimate, bandwidth :func:`estimators.rls.default_bandwidth`.
+Why not the other instruments: regressors from differently filtered angles share the noise
+samples of the window (correlated with it, hence still biased) unless their supports are
+disjoint, which is the delayed instrument; a model-simulated noise-free regressor from the
+current estimate is the output-error fit's job (:mod:`estimators.oe`), at a simulation per
+update.
+
+Covariance (the IV sandwich): ``Q (I / p0 + S) Q^T`` with ``Q`` the inverse of the
+(compensated) normal matrix, ``sum zeta phi^T`` for 'delayed', and ``S`` the Newey-West
+(Bartlett) long-run sum of the centred scores ('bc': ``phi e - (n - N w)``; 'delayed': ``zeta
+e``) at the current estimate (:func:`estimators.rls.qnw_push`), bandwidth
+:func:`estimators.rls.default_bandwidth`. Its 2-sigma coverage in the benchmark is 0.9-1.0 for
+both methods in all three scenarios.
 
 Notes
 -----
 What neither method removes is a bias that is not noise: the regression's own equation error
-on noise-free data. With torques held by a digital controller (zero-order hold) at 2 kHz, the
-jaws' response to the staircase aliases into the angle samples at the excitation frequencies
-(~2 % of the motion for a 200 Hz component), which no filter of the samples can undo: c is
-then off by ~3 % for every regression method (the output-error fit, which simulates the hold,
-is the remedy); at 10 kHz it is ~1e-4.
+on noise-free data (the kinematic products are first order in the angles: 5e-3 on k of a
+viscous sample over 0.5 s, ``tests/test_iv.py``), and the aliasing of a zero-order-held torque's
+response at low sample rates, which the output-error fit, simulating the hold, handles.
 """
 
 from __future__ import annotations
@@ -89,9 +100,22 @@ _DMIN = 1e-300
 
 
 def filter_grams(diff: Differentiator, dt: float) -> tuple[float, float, float, float]:
-    """``(G00, G11, G22, G02)``: inner products of the composite taps that turn white angle noise
-    into the smoothed angle (g0), rate (g1) and acceleration (g2) of :class:`Differentiator`
-    (rate in 1/s, acceleration in 1/s^2 per unit noise)."""
+    """Inner products of the composite taps of :class:`~microgrip.regressors.Differentiator`.
+
+    Parameters
+    ----------
+    diff : Differentiator
+        The regression's smoothing filter.
+    dt : float
+        Sample period, s.
+
+    Returns
+    -------
+    (G00, G11, G22, G02) : tuple of float
+        ``<g_a, g_b>`` of the taps that turn unit white angle noise into the smoothed angle
+        (g0, dimensionless), rate (g1, 1/s) and acceleration (g2, 1/s^2): G11 in 1/s^2, G22 in
+        1/s^4, G02 in 1/s^2.
+    """
     n = diff.window_samples(dt)
     st = _STENCIL
     g0 = scipy.signal.savgol_coeffs(n, int(diff.polyorder))
@@ -372,7 +396,21 @@ class InstrumentalVariableRLS(RegressionEstimator):
         self._run(Y, Phi)
 
     def run_batch(self, Y, Phi) -> BatchResult:
-        """Absorb a whole record at compiled speed; identical to looping :meth:`update`."""
+        """Absorb a whole record at compiled speed; identical to looping :meth:`update`.
+
+        Parameters
+        ----------
+        Y : array_like
+            Shape (n, m), N m.
+        Phi : array_like
+            Shape (n, m, 2): columns multiply c (N s/m) and k (N/m).
+
+        Returns
+        -------
+        BatchResult
+            Estimates (N s/m, N/m), honest covariances (SI units squared) and a priori residuals
+            (N m) after each sample. The estimator ends in the state after the last sample.
+        """
         self._need_state()
         Y = np.ascontiguousarray(Y, dtype=float)
         Phi = np.ascontiguousarray(Phi, dtype=float)
