@@ -1,6 +1,7 @@
 """Pluggable estimators of the sample's parameters; importing this package registers the built-in ones."""
 
-from . import augmented, baselines, kalman, oe, rls  # noqa: F401  (register "ekf", "ukf", "static", "kf", "oe", "rls")
+# registers "ekf", "ukf", "static", "iv", "kf", "oe", "rls"
+from . import augmented, baselines, iv, kalman, oe, rls  # noqa: F401
 from .base import (
     BatchEstimator,
     BatchResult,
@@ -18,7 +19,7 @@ from .base import (
 from .iosystem import estimating_loop, iosystem
 
 #: The estimators that ship with microgrip (the registry may hold more: user plugins).
-BUILTIN = ("oe", "rls", "kf", "ekf", "ukf", "static")
+BUILTIN = ("oe", "rls", "iv", "kf", "ekf", "ukf", "static")
 
 __all__ = ["BUILTIN", "Context", "BatchResult", "Estimator", "RegressionEstimator", "StateEstimator", "BatchEstimator",
            "EstimatorError", "register", "get", "create", "available", "convert_settings", "iosystem",
