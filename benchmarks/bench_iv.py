@@ -84,11 +84,14 @@ def summarise(scenario: str, rows: list[dict[str, np.ndarray]]) -> list[dict]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seeds", nargs="?", type=int, default=12)
-    ap.add_argument("scenarios", nargs="*", default=list(SCENARIOS), choices=list(SCENARIOS))
+    ap.add_argument("scenarios", nargs="*", help=f"any of {', '.join(SCENARIOS)} (default: all)")
     ap.add_argument("--csv", default="bench_iv.csv")
     args = ap.parse_args()
+    bad = set(args.scenarios) - set(SCENARIOS)
+    if bad:
+        ap.error(f"unknown scenario(s) {sorted(bad)}; choose from {', '.join(SCENARIOS)}")
     table = []
-    for sc in args.scenarios:
+    for sc in args.scenarios or list(SCENARIOS):
         t0 = time.time()
         rows = [one(sc, s) for s in range(args.seeds)]
         table += summarise(sc, rows)
