@@ -8,10 +8,11 @@ in variables): ``E[phi phi^T]`` is inflated by the noise covariance ``N`` of phi
 
     w_LS -> (A + N)^-1 (A w + n)            (A = sum of the noise-free phi phi^T)
 
-which attenuates c towards 0 by about ``N_cc / A_cc``. Measured (``benchmarks/bench_iv.py``, 4 s,
-10 kHz, 40 dB, angles only, bias = mean error over seeds in units of the record's output-error
-CRLB): plain ``rls`` is -370 CRLB on c of a viscous sample (c = 3e-3 N s/m, 5 % low; its honest
-sigma covers 0 of the seeds), -2.5 on an elastic one, -3 under the digital safe grip.
+which attenuates c towards 0 by about ``N_cc / A_cc``. Measured (``python benchmarks/bench_iv.py
+20``: 4 s, 10 kHz, 40 dB, angles only, 20 seeds; bias = mean error over the seeds in units of the
+record's output-error CRLB, t its t-statistic): plain ``rls`` is -372 CRLB on c of a viscous
+sample (c = 3e-3 N s/m, 5 % low, t = -149; its honest sigma covers 0 of 20 seeds), -2.6 (t = -6)
+on an elastic one (c = 3e-5), -3.1 (t = -5) under the digital safe grip (paper case 1).
 
 Two remedies, both recursive, both in information form (the 2x2 normal equations accumulated
 and solved at every sample: exact, O(1) per sample, the batch path runs the same kernel):
@@ -31,10 +32,12 @@ and solved at every sample: exact, O(1) per sample, the batch path runs the same
 
     and ``w = (sum phi phi^T - N_t)^-1 (sum phi y - n_t)`` (with the prior ``P0^-1 = I / p0``).
     This is the instrument-free limit of IV: it subtracts the noise's contribution instead of
-    decorrelating it, so it keeps the variance of least squares (same sigma as ``rls`` in the
-    benchmark) and removes the bias: viscous c -2.4 CRLB (t = -0.6, not significant), elastic
-    +0.6, digital grip +1.7 (t = 1.6) over 10 seeds. It is the default because it removes the
-    bias at no cost in variance.
+    decorrelating it, so it keeps the variance of least squares (the same sigma as ``rls`` in
+    the benchmark) and removes the open-loop bias: c -3.3 CRLB on the viscous sample (t = -1.2,
+    not significant), +0.5 (t = 1.2) on the elastic one. Under the digital safe grip it
+    over-corrects, +1.6 CRLB (t = 2.7, against rls's -3.1): the loop feeds past noise into the
+    true regressor, a correlation the moments do not model. It is the default because it halves
+    the closed-loop bias and removes the open-loop one at no cost in variance.
 ``method='delayed'``: instrumental variables with the regressor ``delay`` samples earlier as
     instrument, ``w = (sum zeta phi^T)^-1 sum zeta y``, ``zeta_t = phi_t-delay``. The noise of
     the regression at t reaches back and forth by half the filter's support; an instrument
@@ -42,8 +45,9 @@ and solved at every sample: exact, O(1) per sample, the batch path runs the same
     (slow) excitation. It needs no noise level, and it stays consistent in a closed loop (a
     causal controller makes the true regressor depend on *past* noise, which 'bc''s moments do
     not model, but an instrument older than the support still sees none of the noise at t). It
-    pays in variance: sigma 1.5-6 times ``rls``'s in the benchmark (the instrument decorrelates
-    from phi at the high frequencies where c shows).
+    pays in variance: sigma of c 1.7-5.6 times ``rls``'s in the benchmark (the instrument
+    decorrelates from phi at the high frequencies where c shows), so its bias is only bounded
+    loosely: +3.0 CRLB (t = 1.2) under the digital grip, +4.1 (t = 1.5) elastic, -0.3 viscous.
 
 Why not the other instruments: regressors from differently filtered angles share the noise
 samples of the window (correlated with it, hence still biased) unless their supports are
@@ -55,8 +59,9 @@ Covariance (the IV sandwich): ``Q (I / p0 + S) Q^T`` with ``Q`` the inverse of t
 (compensated) normal matrix, ``sum zeta phi^T`` for 'delayed', and ``S`` the Newey-West
 (Bartlett) long-run sum of the centred scores ('bc': ``phi e - (n - N w)``; 'delayed': ``zeta
 e``) at the current estimate (:func:`estimators.rls.qnw_push`), bandwidth
-:func:`estimators.rls.default_bandwidth`. Its 2-sigma coverage in the benchmark is 0.9-1.0 for
-both methods in all three scenarios.
+:func:`estimators.rls.default_bandwidth`. Its 2-sigma coverage in the benchmark (20 seeds) is 0.90-1.00
+for both methods in all three scenarios, except k on the elastic sample (0.85 for 'bc', as for
+``rls``: 'bc' leaves k's part of the regression practically as it is).
 
 Notes
 -----
