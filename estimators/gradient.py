@@ -56,6 +56,7 @@ from .rls import (
     _check_w0,
     _number,
     bandwidth_for,
+    batch_arrays,
     hac_cov,
     hac_state,
     hac_step,
@@ -208,14 +209,7 @@ class GradientFamily(RegressionEstimator):
         """Absorb a whole record (``Y`` (n, m) N m, ``Phi`` (n, m, 2)) at compiled speed; identical
         to looping :meth:`update`."""
         self._need_state()
-        Y = np.ascontiguousarray(Y, dtype=float)
-        Phi = np.ascontiguousarray(Phi, dtype=float)
-        m = self._m
-        if Y.ndim != 2 or Y.shape[1] != m or Phi.shape != (Y.shape[0], m, 2):
-            raise EstimatorError(f"{type(self).__name__}.run_batch expects Y (n, {m}) and Phi (n, {m}, 2) for "
-                                 f"joints={self.joints!r}, got {Y.shape} and {Phi.shape}")
-        if not (np.isfinite(Y).all() and np.isfinite(Phi).all()):
-            raise EstimatorError(f"{type(self).__name__}.run_batch: Y/Phi hold NaN or infinite values")
+        Y, Phi = batch_arrays(type(self).__name__, Y, Phi, self._m, self.joints)
         return self._run(Y, Phi)
 
     @property

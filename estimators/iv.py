@@ -91,6 +91,7 @@ from .rls import (
     _check_w0,
     _number,
     bandwidth_for,
+    batch_arrays,
     qnw_cov,
     qnw_push,
     qnw_state,
@@ -417,14 +418,7 @@ class InstrumentalVariableRLS(RegressionEstimator):
             (N m) after each sample. The estimator ends in the state after the last sample.
         """
         self._need_state()
-        Y = np.ascontiguousarray(Y, dtype=float)
-        Phi = np.ascontiguousarray(Phi, dtype=float)
-        m = self._m
-        if Y.ndim != 2 or Y.shape[1] != m or Phi.shape != (Y.shape[0], m, 2):
-            raise EstimatorError(f"InstrumentalVariableRLS.run_batch expects Y (n, {m}) and Phi (n, {m}, 2) for "
-                                 f"joints={self.joints!r}, got {Y.shape} and {Phi.shape}")
-        if not (np.isfinite(Y).all() and np.isfinite(Phi).all()):
-            raise EstimatorError("InstrumentalVariableRLS.run_batch: Y/Phi hold NaN or infinite values")
+        Y, Phi = batch_arrays("InstrumentalVariableRLS", Y, Phi, self._m, self.joints)
         return self._run(Y, Phi)
 
     @property

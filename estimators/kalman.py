@@ -57,6 +57,7 @@ from .rls import (
     _check_w0,
     _number,
     bandwidth_for,
+    batch_arrays,
     hac_cov_info,
     hac_state,
     hac_step,
@@ -379,14 +380,7 @@ class KalmanRLS(RegressionEstimator):
         """Absorb a whole record at compiled speed; identical to looping :meth:`update` (both run
         :func:`kf_kernel`)."""
         self._need_state()
-        Y = np.ascontiguousarray(Y, dtype=float)
-        Phi = np.ascontiguousarray(Phi, dtype=float)
-        m = self._m
-        if Y.ndim != 2 or Y.shape[1] != m or Phi.shape != (Y.shape[0], m, 2):
-            raise EstimatorError(f"KalmanRLS.run_batch expects Y (n, {m}) and Phi (n, {m}, 2) for "
-                                 f"joints={self.joints!r}, got {Y.shape} and {Phi.shape}")
-        if not (np.isfinite(Y).all() and np.isfinite(Phi).all()):
-            raise EstimatorError("KalmanRLS.run_batch: Y/Phi hold NaN or infinite values")
+        Y, Phi = batch_arrays("KalmanRLS", Y, Phi, self._m, self.joints)
         return self._run(Y, Phi)
 
     def _run(self, Y: np.ndarray, Phi: np.ndarray) -> BatchResult:

@@ -683,6 +683,19 @@ def _check_joints(owner: str, joints) -> str:
     return joints
 
 
+def batch_arrays(owner: str, Y, Phi, m: int, joints: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(Y (n, m), Phi (n, m, 2))`` of a whole record's regression, contiguous floats, checked
+    (shape for ``joints``, finite values): the one check of every regression estimator's ``run_batch``."""
+    Y = np.ascontiguousarray(Y, dtype=float)
+    Phi = np.ascontiguousarray(Phi, dtype=float)
+    if Y.ndim != 2 or Y.shape[1] != m or Phi.shape != (Y.shape[0], m, 2):
+        raise EstimatorError(f"{owner}.run_batch expects Y (n, {m}) and Phi (n, {m}, 2) for joints={joints!r}, got "
+                             f"{Y.shape} and {Phi.shape}")
+    if not (np.isfinite(Y).all() and np.isfinite(Phi).all()):
+        raise EstimatorError(f"{owner}.run_batch: Y/Phi hold NaN or infinite values")
+    return Y, Phi
+
+
 def regression_arrays(owner: str, y, phi, m: int) -> tuple[np.ndarray, np.ndarray]:
     """``(y (1, m), phi (1, m, 2))`` of one regression sample, checked (shared by the estimators)."""
     try:
@@ -875,14 +888,7 @@ class ForgettingFactorRLS(RegressionEstimator):
             estimator ends in the state after the last sample.
         """
         self._need_state()
-        Y = np.ascontiguousarray(Y, dtype=float)
-        Phi = np.ascontiguousarray(Phi, dtype=float)
-        m = self._m
-        if Y.ndim != 2 or Y.shape[1] != m or Phi.shape != (Y.shape[0], m, 2):
-            raise EstimatorError(f"{type(self).__name__}.run_batch expects Y (n, {m}) and Phi (n, {m}, 2) "
-                                 f"for joints={self.joints!r}, got {Y.shape} and {Phi.shape}")
-        if not (np.isfinite(Y).all() and np.isfinite(Phi).all()):
-            raise EstimatorError(f"{type(self).__name__}.run_batch: Y/Phi hold NaN or infinite values")
+        Y, Phi = batch_arrays(type(self).__name__, Y, Phi, self._m, self.joints)
         return self._run(Y, Phi)
 
     @property

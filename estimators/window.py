@@ -44,6 +44,7 @@ from .rls import (
     _check_w0,
     _number,
     bandwidth_for,
+    batch_arrays,
     qnw_meat,
     qnw_pairs,
     regression_arrays,
@@ -321,14 +322,7 @@ class SlidingWindowLS(RegressionEstimator):
     def run_batch(self, Y, Phi) -> BatchResult:
         """Absorb a whole record at compiled speed; identical to looping :meth:`update`."""
         self._need_state()
-        Y = np.ascontiguousarray(Y, dtype=float)
-        Phi = np.ascontiguousarray(Phi, dtype=float)
-        m = self._m
-        if Y.ndim != 2 or Y.shape[1] != m or Phi.shape != (Y.shape[0], m, 2):
-            raise EstimatorError(f"SlidingWindowLS.run_batch expects Y (n, {m}) and Phi (n, {m}, 2) for "
-                                 f"joints={self.joints!r}, got {Y.shape} and {Phi.shape}")
-        if not (np.isfinite(Y).all() and np.isfinite(Phi).all()):
-            raise EstimatorError("SlidingWindowLS.run_batch: Y/Phi hold NaN or infinite values")
+        Y, Phi = batch_arrays("SlidingWindowLS", Y, Phi, self._m, self.joints)
         return self._run(Y, Phi)
 
     @property
