@@ -46,7 +46,8 @@ from microgrip.params import Tissue
 from microgrip.records import record_from_frame, write_all
 from microgrip.signals import Multisine
 
-METHODS = ("oe", "rls", "kf", "ekf", "ukf")
+#: every registered estimator of (c, k) from a moving grip (``static`` needs samples at rest)
+METHODS = ("oe", "rls", "iv", "kf", "ekf", "ukf", "window", "ng", "gradient")
 TISSUE_SEED = 20261215
 
 
@@ -68,7 +69,8 @@ def controller(loop: str, seed: int):
     return SafeGrip(excitation=Multisine(2e-11, 2.0, 200.0, 8, seed=seed), discrete=True)
 
 
-def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, seed: int, duration: float) -> list:
+def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, seed: int, duration: float,
+            methods=METHODS) -> list:
     """Every method on one record, each row one (record, method); a record the simulator or the
     boundary refuses (an implausible sample for this gripper) is one row with ``skipped``."""
     from microgrip.simulate import simulate
@@ -93,7 +95,7 @@ def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, see
         return [{**base, "estimator": "-", "failure": f"calibrate: {type(exc).__name__}: {exc}"}]
     t_cal = time.perf_counter() - t0
     rows = []
-    for method in METHODS:
+    for method in methods:
         row = {**base, "estimator": method, "hold": cal.hold, "calibrate_s": t_cal}
         t0 = time.perf_counter()
         try:
@@ -121,12 +123,13 @@ def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, see
     return rows
 
 
-def measure(duration: float, seeds: int, n_random: int, snrs, rates, loops, jobs: int) -> pd.DataFrame:
+def measure(duration: float, seeds: int, n_random: int, snrs, rates, loops, jobs: int,
+            methods=METHODS) -> pd.DataFrame:
     from joblib import Parallel, delayed
 
-    todo = [(name, tis, loop, snr, rate, seed, duration) for name, tis in tissues(n_random).items()
+    todo = [(name, tis, loop, snr, rate, seed, duration, methods) for name, tis in tissues(n_random).items()
             for loop in loops for snr in snrs for rate in rates for seed in range(seeds)]
-    print(f"{len(todo)} records x {len(METHODS)} methods, {jobs} jobs", flush=True)
+    print(f"{len(todo)} records x {len(methods)} methods, {jobs} jobs", flush=True)
     out = Parallel(n_jobs=jobs, verbose=5)(delayed(one_job)(*job) for job in todo)
     return pd.DataFrame([r for rows in out for r in rows])
 
@@ -170,13 +173,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--loops", default="open-loop,digital-grip", help="default open-loop,digital-grip")
     ap.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
     ap.add_argument("--duration", type=float, default=4.0, help="record length, s (default 4)")
+    ap.add_argument("--methods", default=",".join(METHODS), help=f"estimators (default {','.join(METHODS)})")
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     ap.add_argument("--out", default="results/fidelity", help="output folder (default results/fidelity)")
     a = ap.parse_args(argv)
     if a.quick:
         a.random, a.snr, a.rates, a.seeds, a.duration = 2, "40", "10000", 2, 1.0
     t0 = time.perf_counter()
-    runs = measure(a.duration, a.seeds, a.random, _floats(a.snr), _floats(a.rates), a.loops.split(","), a.jobs)
+    methods = tuple(a.methods.split(","))
+    unknown = sorted(set(methods) - set(estimators.BUILTIN))
+    if unknown:
+        ap.error(f"unknown estimator(s) {', '.join(unknown)}; choose from {', '.join(estimators.BUILTIN)}")
+    runs = measure(a.duration, a.seeds, a.random, _floats(a.snr), _floats(a.rates), a.loops.split(","), a.jobs,
+                   methods)
     summary = summarise(runs)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

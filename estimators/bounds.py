@@ -5,7 +5,8 @@ tissue parameters and the initial jaw state in the samples up to t_n is::
 
     F(t_n) = sum_{m <= n} sum_j (d theta_j[m] / d(x0, log p))^T (d theta_j[m] / d(x0, log p)) / sigma_j^2
 
-with the sensitivities propagated by the integrator (:func:`microgrip.integrate.simulate_record`)
+with the sensitivities propagated by the integrator (:func:`microgrip.reconstruct.simulate_sampled`,
+which reconstructs a smooth torque band-limited between samples)
 at the best estimate of the truth (the calibration's output-error fit). The bound on ``log p`` is
 the parameter block of ``F^-1`` (the initial state is a nuisance), and the 1-sigma bound on
 ``p`` is ``p sqrt(.)``. No unbiased estimator that has seen the record up to t can do better, so
@@ -19,8 +20,9 @@ from __future__ import annotations
 import numpy as np
 
 from microgrip.calibrate import Calibration
-from microgrip.integrate import default_substeps, simulate_record
+from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
+from microgrip.reconstruct import simulate_sampled
 from microgrip.records import Record
 from microgrip.tissue import model_class
 
@@ -74,7 +76,7 @@ def crlb_history(record: Record, gripper: GripperParams | None, calibration: Cal
     x0 = np.asarray(calibration.initial_state, float)
     nx = len(x0)
     sigma = np.maximum(np.asarray(calibration.sigma_theta, float), 1e-300)
-    _, S = simulate_record(x0, record.tau, calibration.hold, record.dt, default_substeps(record.dt, g),
+    _, S = simulate_sampled(x0, record.tau, calibration.hold, record.dt, default_substeps(record.dt, g),
                            cls.model_id, p, g.as_array(), want_sens="exact")
     J = S[:, :2, :] / sigma[None, :, None]  # (n, 2, nx + n_p): columns x0, then log p
     J = np.concatenate([J[:, :, nx:], J[:, :, :nx]], axis=2)  # parameters first

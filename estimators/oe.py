@@ -35,8 +35,9 @@ import scipy.optimize
 
 from microgrip.calibrate import HOLDS, noise_floor
 from microgrip.errors import NotIdentifiableError, SettingError, SolverError
-from microgrip.integrate import default_substeps, simulate_record
+from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
+from microgrip.reconstruct import simulate_sampled
 from microgrip.records import Record
 from microgrip.tissue import TissueModel, model_class
 from microgrip.validation import choice, integer, pair
@@ -158,7 +159,7 @@ class _Problem:
         if self._key == key:
             return self._sim
         p, x0 = self.unpack(th, self.x0_fixed)
-        x, s = simulate_record(x0, self.tau, self.hold, self.rec.dt, self.nsub, self.cls.model_id, p, self.gp,
+        x, s = simulate_sampled(x0, self.tau, self.hold, self.rec.dt, self.nsub, self.cls.model_id, p, self.gp,
                                self.sc, want_sens=mode)
         self._key, self._sim = key, (x, s)
         return x, s
