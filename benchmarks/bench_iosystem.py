@@ -9,7 +9,7 @@ noise 1e-7 rad) simulated by the fast engine. For each estimator, in the same pr
 warm-up call (compile time excluded), best of ``--repeat``:
 
 ``direct``
-    ``estimators.runner.run(estimator, record, calibration=..., bound=False)``: what
+    ``estimators.runner.run(estimator, record, calibration=..., bound=False, audit=False)``: what
     ``microgrip estimate`` does (the regression built vectorised, the compiled batch path).
 ``block``
     the :func:`estimators.iosystem` block alone, driven by ``control.input_output_response``
@@ -58,7 +58,7 @@ def _best(fn, repeat: int) -> float:
 
 
 def _direct(name, rec, cal):
-    return run(create(name), rec, calibration=cal, bound=False)
+    return run(create(name), rec, calibration=cal, bound=False, audit=False)
 
 
 def main(argv=None) -> pd.DataFrame:

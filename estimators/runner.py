@@ -54,7 +54,7 @@ def history_frame(t: np.ndarray, names: tuple[str, ...], res: BatchResult, attrs
 def run(estimator: Estimator, record: Record, gripper: GripperParams | None = None, *,
         calibration: Calibration | None = None, derivatives: str = "derive",
         differentiator: Differentiator | None = None, bound: bool = True,
-        detect: Detector | None = None) -> pd.DataFrame:
+        detect: Detector | None = None, audit: bool = True) -> pd.DataFrame:
     """Run ``estimator`` over ``record`` and return its history.
 
     Parameters
@@ -83,6 +83,13 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         Change detection on the estimator's residuals (:mod:`estimators.detect`): at each alarm
         the estimator re-opens its covariance (:meth:`Estimator.reopen`), and the history gets a
         ``change`` column (1 at the alarms). Recursive estimators only.
+    audit : bool
+        Regression estimators of (c, k): run the parametric-bootstrap audit (:mod:`estimators.audit`)
+        on replicas of the record made from the calibration's output-error fit, add ``<p>_bias``
+        (the estimator's systematic error on such data, SI) and make ``<p>_std`` its root mean
+        square error ``sqrt(max(std, spread)^2 + bias^2)``, so that the error bar includes the
+        errors-in-variables bias no covariance formula sees. Skipped (``attrs['audit']`` says why)
+        with change detection, measured derivatives, or no fit.
 
     Returns
     -------
@@ -91,7 +98,8 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         ``cov_<p><q>``, the a priori residual as ``residual`` or ``residual_1``, ``residual_2``
         (N m for regression estimators, rad for angles), and ``<p>_crlb`` with ``bound``.
         ``attrs`` holds ``estimator``, ``settings``, ``kind``, ``calibration``, ``floored`` (rows
-        whose std was raised to the bound) and, for regressions, ``joints`` and ``derivatives``.
+        whose std was raised to the bound) and, for regressions, ``joints``, ``derivatives`` and
+        ``audit``.
     """
     if not isinstance(estimator, Estimator):
         raise SettingError(f"run needs an estimators.Estimator, got {show(estimator)}")
@@ -142,6 +150,8 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         change[alarms] = 1
         hist["change"] = change
         hist.attrs["alarms_s"] = [float(t[a]) for a in alarms]
+    if audit and isinstance(estimator, RegressionEstimator):
+        _add_audit(hist, estimator, record, g, calibration, names, derivatives, differentiator, detect)
     if bound:
         _add_bound(hist, record, g, calibration, names, index)
     return hist
@@ -176,6 +186,28 @@ def _run_detecting(estimator: Estimator, args: tuple, detect: Detector, dt: floa
         start = start + a + 1
     out = BatchResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in BatchResult._fields))
     return out, np.array(alarms, dtype=int)
+
+
+def _add_audit(hist: pd.DataFrame, estimator: RegressionEstimator, record: Record, gripper: GripperParams,
+               calibration: Calibration, names: tuple[str, ...], derivatives: str,
+               differentiator: Differentiator | None, detect: Detector | None) -> None:
+    """``<p>_bias`` columns and ``<p>_std`` made the root mean square error (in place)."""
+    from .audit import audit_regression
+
+    if detect is not None:
+        hist.attrs["audit"] = "skipped: change detection (the replicas hold one tissue)"
+        return
+    found = audit_regression(estimator, record, gripper, calibration, derivatives=derivatives,
+                             differentiator=differentiator)
+    if found is None:
+        hist.attrs["audit"] = "skipped: needs the calibration's Kelvin-Voigt fit and derived derivatives"
+        return
+    for j, p in enumerate(names):
+        std = hist[f"{p}_std"].to_numpy()
+        hist[f"{p}_bias"] = found.bias[:, j]
+        with np.errstate(invalid="ignore"):
+            hist[f"{p}_std"] = np.hypot(np.fmax(std, found.spread[:, j]), found.bias[:, j])
+    hist.attrs["audit"] = {"replicas": found.replicas, "truth": [float(v) for v in found.truth]}
 
 
 def _add_bound(hist: pd.DataFrame, record: Record, gripper: GripperParams, calibration: Calibration,

@@ -217,6 +217,15 @@ class Record:
                       None if self.accelerations is None else self.accelerations[sl],
                       {k: v[sl] for k, v in self.truth.items()}, self.source, self.attrs)
 
+    def with_theta(self, theta) -> Record:
+        """The same record with other measured angles (n, 2) rad and no sensor columns or truth (a
+        replica of the record: e.g. the same torques with another noise draw)."""
+        theta = np.asarray(theta, dtype=float)
+        if theta.shape != self.theta.shape or not np.isfinite(theta).all():
+            raise SettingError(f"Record.with_theta needs finite angles of shape {self.theta.shape} rad, got "
+                               f"shape {theta.shape}")
+        return Record(self.t, theta, self.tau, self.dt, source=f"{self.source} (replica)", attrs=self.attrs)
+
     def to_frame(self, truth: bool = True) -> pd.DataFrame:
         """The record as a table with the column contract (truth columns suffixed ``_true``)."""
         cols = {"t": self.t, "theta2": self.theta[:, 0], "theta4": self.theta[:, 1],

@@ -39,7 +39,7 @@ def _loop_and_run(name: str, n: int, seed: int):
     resp = ct.input_output_response(loop, _grid(n), 0.0, x0)
     out = pd.DataFrame(resp.outputs.T, columns=resp.output_labels)
     rec = record_from_frame(out[["theta2", "theta4", "tau2", "tau4"]].assign(t=resp.time))
-    hist = run(create(name), rec, calibration=CAL, bound=False)
+    hist = run(create(name), rec, calibration=CAL, bound=False, audit=False)
     return block, out, hist
 
 

@@ -146,7 +146,8 @@ def run(args) -> int:
         raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record (1-sigma bounds "
                                    f"{bounds}): it needs excitation that moves the jaws (a dither on tau2), or more "
                                    "samples")
-    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names), "change"]
+    cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names),
+            *(f"{p}_bias" for p in names), "change"]
     out = hist[[c for c in cols if c in hist.columns]]
     summary = {
         "microgrip": __version__, "record": str(args.data), "method": method, "settings": est.settings,
@@ -157,6 +158,9 @@ def run(args) -> int:
         "identifiable": {p: bool(e and p not in unknown) for p, e in zip(names, estimated, strict=True)},
         "floored_to_bound_rows": int(hist.attrs.get("floored", 0)),
     }
+    bias = {p: float(last[f"{p}_bias"]) for p in names if f"{p}_bias" in hist.columns}
+    if bias:  # a regression estimator's audit (estimators.audit): its bias is inside its std
+        summary["bias"] = bias
     if detector is not None:
         summary["changes_s"] = list(hist.attrs.get("alarms_s", []))
     if args.out:  # both or neither
@@ -178,6 +182,11 @@ def run(args) -> int:
     print(f"{method}: " + "; ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
     for p, rel in unknown.items():
         print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
+    large = [p for p, sd in zip(names, stds, strict=True) if p in bias and abs(bias[p]) > 0.5 * sd]
+    if large:
+        print(f"{method} is biased on this record (errors in variables; from replicas of its output-error fit): "
+              + "; ".join(f"{p} by {bias[p]:.2g} {_UNITS.get(p, '')}".rstrip() for p in large)
+              + ". Included in its +-; --method oe is unbiased")
     if detector is not None:
         times = hist.attrs.get("alarms_s", [])
         print(f"changes detected at t = {', '.join(f'{x:.4g}' for x in times)} s" if times else "no change detected")
