@@ -51,6 +51,7 @@ from microgrip.errors import DivergedError, EstimationError, InputError, Setting
 from microgrip.integrate import HOLD_IDS, default_scale, default_substeps, simulate_record, torque_poly
 from microgrip.layout import N_JAW
 from microgrip.params import GripperParams
+from microgrip.reconstruct import causal_cubic_error
 from microgrip.records import angle_limit
 from microgrip.tissue import MODELS, model_class
 from microgrip.validation import choice, integer, number, pair, show
@@ -208,10 +209,15 @@ class _Run:
         self.ang_max = lim / sc[:2]
 
     def default_torque_noise(self, tau: np.ndarray) -> None:
-        """Unless given: process noise of TORQUE_REL times the torques' RMS (both jaws)."""
+        """Unless given: process noise of TORQUE_REL times the torques' RMS (both jaws), or with the
+        causal cubic hold, what it gets wrong about a smooth torque if more
+        (:func:`microgrip.reconstruct.causal_cubic_error`: ~2e-3 of the torque at 2 kHz, where
+        without it the filters' c was 4-15 of its sigma off)."""
         if self.qa is None:
             rms = float(np.sqrt(np.mean(np.square(tau)))) if tau.size else 0.0
-            tn = max(TORQUE_REL * rms, 1e-30)
+            tn = np.full(2, max(TORQUE_REL * rms, 1e-30))
+            if self.hold == "cubic":
+                tn = np.maximum(tn, causal_cubic_error(tau))
             self.qa = (tn / np.array([self.gripper.I2, self.gripper.I4])) ** 2
 
     def start(self, x0: np.ndarray, P0: np.ndarray) -> None:

@@ -27,7 +27,7 @@ from scipy.signal import resample_poly
 
 from .integrate import simulate_record
 
-__all__ = ["smooth_torque", "simulate_sampled"]
+__all__ = ["smooth_torque", "simulate_sampled", "causal_cubic_error"]
 
 #: Input samples at either end where the spline replaces the FIR reconstruction (the FIR's half
 #: length is 10 input samples).
@@ -63,6 +63,32 @@ def smooth_torque(tau: np.ndarray, m: int) -> np.ndarray:
         out[inner] = fir[inner]
     out[::m] = tau  # exact at the samples (the FIR interpolates them to ~1e-6)
     return out
+
+
+#: Interval means of the causal cubic through tau[n-2..n+1] over [t_n, t_n+1] (the integrals of
+#: its Lagrange basis over s in [0, 1]): weights of tau[n-2], tau[n-1], tau[n], tau[n+1].
+_CAUSAL_MEAN = np.array([1.0, -5.0, 19.0, 9.0]) / 24.0
+
+
+def causal_cubic_error(tau: np.ndarray, m: int = 8) -> np.ndarray:
+    """What the causal cubic hold gets wrong about a smooth torque: the std over the intervals of
+    (its interval mean - the band-limited reconstruction's), per channel, N m.
+
+    This is the unmodelled torque an online filter with ``hold='cubic'`` sees (it cannot look ahead):
+    ~2e-3 of the torque at 2 kHz on a 200 Hz multisine, ~3e-6 at 10 kHz. Zeros for fewer than 8
+    samples.
+    """
+    tau = np.asarray(tau, float)
+    n = tau.shape[0]
+    if n < 8:
+        return np.zeros(tau.shape[1])
+    fine = smooth_torque(tau, m)
+    w = np.full(m + 1, 1.0 / m)
+    w[[0, -1]] = 0.5 / m
+    idx = np.arange(2, n - 1)  # intervals [n, n + 1] with three samples before
+    means = np.stack([fine[i * m:(i + 1) * m + 1].T @ w for i in idx])
+    causal = sum(_CAUSAL_MEAN[k] * tau[idx - 2 + k] for k in range(4))
+    return np.std(causal - means, axis=0)
 
 
 def simulate_sampled(x0, tau, hold: str, h: float, nsub: int, model_id: int, p, gp, sc=None, want_sens=False):
