@@ -65,15 +65,27 @@ def _record(data: pd.DataFrame):
     return record_from_frame(data, source="bench data")
 
 
-def _estimate(est, data: pd.DataFrame, believed: GripperParams, diff) -> pd.DataFrame:
-    """The estimate history of ``est`` fed ``data`` (the estimator runner's public contract)."""
+def _calibration(data: pd.DataFrame, believed: GripperParams, hold: str, noisy: bool):
+    """The calibration every estimator of one data set shares. Noisy angles-only data get the
+    output-error fit, as ``microgrip estimate`` does: the record's bound (``<p>_crlb``, the
+    harness's ``<p>_oe_efficiency``), the regression audit, the filters' start; noise-free or
+    exact-state data only the noise floor and the known hold (the paper's setting)."""
     from estimators.calibration import calibrate
+
+    rec = _record(data)
+    try:
+        return calibrate(rec, believed, hold=hold, fit=noisy and not rec.has_derivatives)
+    except MicrogripError:  # the fit failed: the estimators still run on the noise floor
+        return calibrate(rec, believed, hold=hold, fit=False)
+
+
+def _estimate(est, data: pd.DataFrame, believed: GripperParams, diff, cal) -> pd.DataFrame:
+    """The estimate history of ``est`` fed ``data`` (the estimator runner's public contract)."""
     from estimators.runner import run
 
     rec = _record(data)
-    cal = calibrate(rec, believed, hold="cubic", fit=False)
     return run(est, rec, believed, calibration=cal, derivatives="measured" if rec.has_derivatives else "derive",
-               differentiator=diff, bound=False)
+               differentiator=diff, bound=cal.initial is not None)
 
 
 # -- one job (runs in a worker) -----------------------------------------------------------------
@@ -131,7 +143,7 @@ def _regression(data: pd.DataFrame, truth: pd.DataFrame, gripper: GripperParams,
 
 
 def _one_run(part: Part, grid: Grid, data: pd.DataFrame, truth: pd.DataFrame, believed: GripperParams, diff,
-             regs: dict, angle_sigma: tuple[float, float] | None) -> tuple[dict, pd.DataFrame | None]:
+             regs: dict, angle_sigma: tuple[float, float] | None, cal) -> tuple[dict, pd.DataFrame | None]:
     row: dict = {"dt_s": float(data["t"].iloc[1] - data["t"].iloc[0]), "error": ""}
     hist = None
     try:
@@ -154,7 +166,7 @@ def _one_run(part: Part, grid: Grid, data: pd.DataFrame, truth: pd.DataFrame, be
         row.update(metrics.bound_metrics(bound[0], float(truth["c_true"].iloc[-1]), float(truth["k_true"].iloc[-1]),
                                          grid.identifiability_threshold))
         t0 = time.perf_counter()
-        hist = _estimate(est, data, believed, diff)
+        hist = _estimate(est, data, believed, diff, cal)
         wall = time.perf_counter() - t0
         row.update(metrics.run_metrics(hist, truth, bands=grid.bands, crlb=bound[0], crlb_window=bound[2],
                                        identifiability_threshold=grid.identifiability_threshold,
@@ -212,14 +224,16 @@ def run_job(job: Job, done: frozenset[str] = frozenset()) -> list[tuple[str, dic
             if measurement == "angles-only" else None
         for seed in dict.fromkeys(s for p in parts for s in p.seeds):
             base, angle_sigma = _measured(clean, measurement, snr, seed)
-            cache: dict[int, tuple[pd.DataFrame, dict]] = {}
+            cache: dict[int, tuple[pd.DataFrame, dict, object]] = {}
+            hold = "zoh" if job.trajectory.controller == "digital-grip" else "cubic"
             for p in parts:
                 if seed not in p.seeds:
                     continue
                 if p.spec.decimate not in cache:
-                    cache[p.spec.decimate] = (_decimated(base, p.spec.decimate), {})
-                data, regs = cache[p.spec.decimate]
-                row, hist = _one_run(p, g, data, truth, believed, diff, regs, angle_sigma)
+                    data = _decimated(base, p.spec.decimate)
+                    cache[p.spec.decimate] = (data, {}, _calibration(data, believed, hold, angle_sigma is not None))
+                data, regs, cal = cache[p.spec.decimate]
+                row, hist = _one_run(p, g, data, truth, believed, diff, regs, angle_sigma, cal)
                 row["grip"] = grip
                 i = p.seeds.index(seed)
                 results[p.key]["rows"][i] = row

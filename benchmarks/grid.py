@@ -33,7 +33,7 @@ TOML format (every key optional; unknown keys are an error)::
     [[scenario]]                # a new scenario, or a replacement of a built-in one (same name)
     name = "exact-mismatch"
     measurement = "exact-state" # or "angles-only"
-    controller = "open-loop"    # or "closed-loop"
+    controller = "open-loop"    # or "closed-loop", "digital-grip"
     mismatch = { I2 = 1.05, I4 = 1.05 }   # factors on the estimator's gripper constants
     switch = [2.0, 0.5]         # factors on (c, k) at switch_at (omit for a constant tissue)
 
@@ -83,7 +83,7 @@ __all__ = [
 ]
 
 MEASUREMENTS = ("exact-state", "angles-only")
-CONTROLLERS = ("open-loop", "closed-loop")
+CONTROLLERS = ("open-loop", "closed-loop", "digital-grip")
 _MISMATCH_FIELDS = ("I2", "I4", "k2", "k4", "c2", "c4")
 
 
@@ -175,8 +175,12 @@ class Scenario:
         ``exact-state``: the estimator sees the angles, their exact rates and accelerations and
         the torques (the paper's setting; noise, if any, is on the angles only). ``angles-only``:
         it sees theta2, theta4 (noisy), tau2, tau4; derivatives are derived by the runner.
-    controller : {'open-loop', 'closed-loop'}
-        ``open-loop``: ``OpenLoop(tau2=excitation multisine)``; ``closed-loop``: the safe grip
+    controller : {'open-loop', 'closed-loop', 'digital-grip'}
+        ``open-loop``: ``OpenLoop(tau2=excitation multisine)``; ``digital-grip``: the digital safe
+        grip at the sample rate (``SafeGrip(discrete=True)``: torque held between samples; the
+        trajectory is simulated once, on the exact angles, and the noise of each seed is added
+        after, so the loop does not feed it back: ``benchmarks/bench_fidelity.py`` does);
+        ``closed-loop``: the safe grip
         ``SafeGrip(excitation=dither multisine)``.
     switch : tuple of float, optional
         Factors on (c, k) applied at ``Grid.switch_at`` of the run (a tissue change).
@@ -233,7 +237,13 @@ SCENARIOS: tuple[Scenario, ...] = (
              description="safe-grip position control with a multisine dither on tau2 (angles-only)"),
     Scenario("open-loop", "angles-only", "open-loop",
              description="reference of closed-loop: open-loop multisine (same task as angles-only)"),
+    Scenario("digital-grip", "angles-only", "digital-grip",
+             description="the digital safe grip: torques held between samples, as a real controller (angles-only)"),
 )
+
+#: A viscous sample (the errors-in-variables case: plain least squares is hundreds of its bound
+#: low on c) added to the quick and full profiles.
+VISCOUS = SampleSpec("viscous", 3e-3, 8e-4)
 
 
 @dataclass(frozen=True)
@@ -484,6 +494,8 @@ class Grid:
     def controller(self, scenario: Scenario):
         if scenario.controller == "closed-loop":
             return SafeGrip(excitation=self.dither.signal())
+        if scenario.controller == "digital-grip":
+            return SafeGrip(excitation=self.dither.signal(), discrete=True)
         return OpenLoop(tau2=self.excitation.signal())
 
     def schedule(self, sample: SampleSpec, scenario: Scenario) -> TissueSchedule:
@@ -501,14 +513,16 @@ class Grid:
 #: paper samples and 2 random tissues; 0.5 s at 2 kHz, :data:`QUICK_TUNING` (< 2 min on 2 cores).
 #: ``paper``: the paper's three samples, 10 s at 10 kHz (its error figures are over [5, 10] s),
 #: every noise level, 3 seeds, :data:`PAPER_TUNING`.
-#: ``full``: 3 paper + 100 random samples x every scenario x 4 noise levels x 10 seeds, 1 s at
+#: ``quick`` and ``full`` also hold the :data:`VISCOUS` sample.
+#: ``full``: 3 paper + 100 random samples x every scenario x 5 noise levels x 10 seeds, 1 s at
 #: 2 kHz, :data:`TUNING` (< 30 min on 2 cores).
 PROFILES: dict[str, Grid] = {
     "quick": Grid(name="quick", n_random=2, snr_db=(math.inf, 40.0), seeds=(0, 1), duration=0.5,
-                  tuning=QUICK_TUNING),
+                  tuning=QUICK_TUNING, extra_samples=(VISCOUS,)),
     "paper": Grid(name="paper", n_random=0, seeds=(0, 1, 2), duration=10.0, rate=10_000.0,
                   tuning=PAPER_TUNING),
-    "full": Grid(name="full", n_random=100, seeds=tuple(range(10))),
+    "full": Grid(name="full", n_random=100, seeds=tuple(range(10)), snr_db=(math.inf, 60.0, 40.0, 30.0, 20.0),
+                 extra_samples=(VISCOUS,)),
 }
 
 

@@ -304,6 +304,16 @@ def run_metrics(history: pd.DataFrame, truth: pd.DataFrame, *, bands=(0.05, 0.01
         out[f"{p}_rmse"], out[f"{p}_bias"], out[f"{p}_maxerr"] = rmse, bias, emax
         out[f"{p}_rmse_rel"], out[f"{p}_bias_rel"] = rmse / ref, bias / ref
         out[f"{p}_std"] = float(history[f"{p}_std"].to_numpy(float)[-1])
+        # the stated sigma judged on the final estimate: z-score and whether 2 sigma covers the truth;
+        # and the error against the record's output-error bound (the runner's <p>_crlb), when known
+        err = float(est[-1] - tv[-1])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = float(np.float64(err) / np.float64(out[f"{p}_std"]))
+            bound = float(history[f"{p}_crlb"].to_numpy(float)[-1]) if f"{p}_crlb" in history else math.nan
+            out[f"{p}_z"] = z
+            out[f"{p}_covered"] = math.nan if math.isnan(z) else float(abs(z) <= 2.0)
+            out[f"{p}_oe_crlb"] = bound
+            out[f"{p}_oe_efficiency"] = float(abs(np.float64(err)) / np.float64(bound))
     if with_nees:
         out["nees"] = nees(history["c"] - true["c"], history["k"] - true["k"], history["c_std"] ** 2,
                            history["k_std"] ** 2, history["cov_ck"], late)
@@ -320,7 +330,8 @@ def run_metrics(history: pd.DataFrame, truth: pd.DataFrame, *, bands=(0.05, 0.01
 def run_columns(bands=(0.05, 0.01)) -> tuple[str, ...]:
     """The keys of :func:`run_metrics` for settling ``bands``, in its order."""
     per = {p: (f"{p}_hat", f"{p}_rel_err", *(f"{p}_settle_{band_label(b)}_s" for b in bands), f"{p}_rmse",
-               f"{p}_bias", f"{p}_maxerr", f"{p}_rmse_rel", f"{p}_bias_rel", f"{p}_std") for p in ("c", "k")}
+               f"{p}_bias", f"{p}_maxerr", f"{p}_rmse_rel", f"{p}_bias_rel", f"{p}_std", f"{p}_z", f"{p}_covered",
+               f"{p}_oe_crlb", f"{p}_oe_efficiency") for p in ("c", "k")}
     bound = tuple(f"{x}_{p}" if x == "identifiable" else f"crlb_{p}_{x}" for p in ("c", "k")
                   for x in ("std", "rel", "identifiable"))
     return ("n_updates", *per["c"], *per["k"], "nees", *bound, "c_efficiency", "k_efficiency", "crlb_window")
@@ -380,7 +391,7 @@ def summarise(runs: pd.DataFrame, bands=(0.05, 0.01)) -> pd.DataFrame:
         df[f"{p}_abs_rel_err"] = df[f"{p}_rel_err"].abs()
         df[f"{p}_abs_bias_rel"] = df[f"{p}_bias_rel"].abs()
         per_param.append([f"{p}_abs_rel_err", *[f"{p}_settle_{band_label(b)}_s" for b in bands],
-                          f"{p}_rmse_rel", f"{p}_abs_bias_rel", f"{p}_efficiency"])
+                          f"{p}_rmse_rel", f"{p}_abs_bias_rel", f"{p}_efficiency", f"{p}_oe_efficiency"])
     common = ["crlb_c_rel", "crlb_k_rel", "nees", "us_per_update"]
     metrics = per_param[0] + per_param[1] + common
     keys = list(GROUP_KEYS)
@@ -389,13 +400,24 @@ def summarise(runs: pd.DataFrame, bands=(0.05, 0.01)) -> pd.DataFrame:
     agg.columns = [f"{m}_median" for m in metrics]
     iqr = grouped[metrics].agg(_iqr)
     iqr.columns = [f"{m}_iqr" for m in metrics]
+    # over the seeds: the fraction whose 2-sigma interval covers the truth (about 0.95 for an honest
+    # sigma), failures (a one-line error) and divergences among them
+    df["_failed"] = df["error"].fillna("").astype(str) != ""
+    df["_diverged"] = df["error"].fillna("").astype(str).str.contains("Diverged|diverged|not finite")
+    for p in ("c", "k"):
+        df["_diverged"] |= ~df["_failed"] & ~np.isfinite(df[f"{p}_hat"].astype(float)) & df[f"{p}_hat"].notna()
+    grouped = df.groupby(keys, sort=False, dropna=False)
+    counts = pd.concat([grouped[f"{p}_covered"].mean().rename(f"{p}_coverage") for p in ("c", "k")]
+                       + [grouped["_failed"].sum().rename("failures"), grouped["_diverged"].sum().rename("diverged")],
+                       axis=1)
     out = pd.concat([grouped.size().rename("n_runs"),
-                     grouped["identifiable_c"].all(), grouped["identifiable_k"].all(), agg, iqr], axis=1)
+                     grouped["identifiable_c"].all(), grouped["identifiable_k"].all(), counts, agg, iqr], axis=1)
     for p, cols in zip(("c", "k"), per_param, strict=False):
         hidden = ~out[f"identifiable_{p}"].astype(bool)
         for m in cols:
             out.loc[hidden, [f"{m}_median", f"{m}_iqr"]] = math.nan
-    order = ["n_runs", "identifiable_c", "identifiable_k"]
+        out.loc[hidden, f"{p}_coverage"] = math.nan
+    order = ["n_runs", "identifiable_c", "identifiable_k", "c_coverage", "k_coverage", "failures", "diverged"]
     for m in metrics:
         order += [f"{m}_median", f"{m}_iqr"]
     return out[order].reset_index()

@@ -85,7 +85,7 @@ def _digest(obj) -> str:
 
 
 def _trajectory_spec(grid: Grid, sample: SampleSpec, sc: Scenario) -> dict:
-    exc = grid.dither if sc.controller == "closed-loop" else grid.excitation
+    exc = grid.dither if sc.controller in ("closed-loop", "digital-grip") else grid.excitation
     return {"c": repr(float(sample.c)), "k": repr(float(sample.k)), "controller": sc.controller,
             "excitation": asdict(exc), "switch": sc.switch, "switch_at": grid.switch_at if sc.switch else None,
             "duration": grid.duration, "rate": grid.rate, "engine": grid.engine, "rtol": grid.rtol}

@@ -352,7 +352,7 @@ def test_cli_runs_a_grid_file(tmp_path, capsys):
     assert bench_command(["--profile", "quick", "--grid", str(_tiny_toml(tmp_path)), "--out", str(out),
                                   "--jobs", "1", "--quiet"]) == 0
     runs = pd.read_csv(out / "runs.csv")
-    assert set(runs["sample"]) == {"paper-1", "liver"}
+    assert set(runs["sample"]) == {"paper-1", "liver", "viscous"}  # the quick profile holds the viscous sample
     assert set(runs["scenario"]) == {"exact-state", "liver-mismatch"}
     assert set(runs["estimator"]) == {"rls", "rls-fast"}
     assert "runs" in capsys.readouterr().out
@@ -433,7 +433,8 @@ def test_profiles_cover_the_issue():
     quick, full, paper = PROFILES["quick"], PROFILES["full"], PROFILES["paper"]
     assert len(quick.selected_scenarios()) == len(SCENARIOS) and len(quick.snr_db) >= 2
     assert len(full.samples()) >= 100 and len(full.seeds) >= 10
-    assert set(full.snr_db) == {math.inf, 60.0, 40.0, 20.0}
+    assert set(full.snr_db) == {math.inf, 60.0, 40.0, 30.0, 20.0}
+    assert {"digital-grip"} <= names and "viscous" in {s.name for s in full.samples()}
     assert paper.duration == 10.0 and [s.name for s in paper.samples()] == ["paper-1", "paper-2", "paper-3"]
     with pytest.raises(SettingError, match="unknown profile"):
         profile("nope")
