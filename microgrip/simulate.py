@@ -47,6 +47,7 @@ import pandas as pd
 import scipy.integrate
 from tqdm.auto import tqdm
 
+from .adaptive import AdaptiveGrip
 from .controller import (
     CONTROLLER_STATES,
     OpenLoop,
@@ -242,6 +243,12 @@ def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLo
         ``df.attrs`` holds ``engine``, ``controller`` and, under the safe grip, ``digital`` and
         ``grip``: whether th4_ref was reached, or why not (:func:`microgrip.controller.grip_status`).
     """
+    if isinstance(controller, AdaptiveGrip):
+        from .adaptive import simulate_adaptive
+
+        return simulate_adaptive(tissue, controller, gripper=gripper, duration=duration, rate=rate, engine=engine,
+                                 noise=noise, rate_sensor=rate_sensor, initial_state=initial_state, rtol=rtol,
+                                 substeps=substeps, progress=progress)
     ctrl = SafeGrip() if controller is None else controller
     rtol = DEFAULT_RTOL.get(engine, 1e-9) if rtol is None else rtol
     schedule = _validate(duration, rate, engine, rtol, ctrl, tissue)

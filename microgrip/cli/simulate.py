@@ -24,10 +24,14 @@ def add_parser(sub) -> None:
                    help="a tissue parameter (SI), repeatable: kelvin-voigt c, k; hunt-crossley k, b, n; "
                         "zener k_e, k_m, c_m")
     s.add_argument("--gripper", help="TOML file with [gripper] (and optionally [tissue])")
-    s.add_argument("--controller", choices=("safe-grip", "open-loop"), default=None,
-                   help="safe-grip position control (default) or open-loop torques")
-    s.add_argument("--input", choices=INPUTS, default="sine",
-                   help="excitation: added to tau2 under the safe grip, or tau2 itself in open loop")
+    s.add_argument("--controller", choices=("safe-grip", "open-loop", "adaptive-grip"), default=None,
+                   help="safe-grip position control (default), open-loop torques, or the estimate-aware safe grip "
+                        "(adaptive-grip: needs --force-max; a digital controller at --rate)")
+    s.add_argument("--force-max", type=positive("--force-max"), metavar="F",
+                   help="adaptive-grip: the largest |force| on the sample, N (e.g. 1.5e-9)")
+    s.add_argument("--input", choices=INPUTS, default=None,
+                   help="excitation: added to tau2 under the safe grip (default sine), or tau2 itself in open loop "
+                        "(default sine); the adaptive grip's dither (default multisine, or sine, or none)")
     s.add_argument("--amplitude", type=positive("--amplitude"), help="excitation amplitude, N m")
     s.add_argument("--torque", help="CSV with t, tau2, tau4 to replay (open loop)")
     s.add_argument("--hold", choices=("zoh", "linear", "cubic"), default=None,
@@ -129,6 +133,30 @@ def _check_sampling(args, gripper) -> None:
                    max_n=MAX_SAMPLES)
 
 
+def _adaptive(args):
+    """The :class:`~microgrip.adaptive.AdaptiveGrip` of the options (each wrong one a one-line SettingError)."""
+    from ..adaptive import AdaptiveGrip
+    from ..signals import Multisine, Sine
+
+    if args.force_max is None:
+        raise SettingError("--controller adaptive-grip needs --force-max F (N, > 0): the force the sample may feel")
+    if args.torque:
+        raise SettingError("--torque replays recorded torques in open loop; drop --controller adaptive-grip")
+    if args.hold not in (None, "zoh"):
+        raise SettingError(f"--hold {args.hold}: the adaptive grip is digital and holds its torque (--hold zoh)")
+    args.input = args.input or "multisine"
+    if args.input not in ("sine", "multisine", "none"):
+        raise SettingError(f"--input {args.input}: the adaptive grip predicts its dither's force from tones: use "
+                           "--input multisine (default), sine or none")
+    if args.input == "none":
+        dither = Sine(0.0, 20.0)
+    elif args.input == "sine":
+        dither = Sine(1e-11 if args.amplitude is None else args.amplitude, 20.0)
+    else:
+        dither = Multisine(2e-11 if args.amplitude is None else args.amplitude, 2.0, 200.0, 8)
+    return AdaptiveGrip(force_max=args.force_max, dither=dither)
+
+
 def run(args) -> int:
     from ..controller import OpenLoop, SafeGrip
     from ..measure import Noise
@@ -148,7 +176,11 @@ def run(args) -> int:
     if args.hold is not None and not args.torque and args.controller == "open-loop":
         raise SettingError("--hold applies to a --torque replay, or to the safe grip (--hold zoh: a digital "
                            "controller)")
-    if args.torque:
+    if args.force_max is not None and args.controller != "adaptive-grip":
+        raise SettingError("--force-max sets the adaptive grip's force limit: add --controller adaptive-grip")
+    if args.controller == "adaptive-grip":
+        ctrl = _adaptive(args)
+    elif args.torque:
         if args.controller == "safe-grip":
             raise SettingError("--torque replays recorded torques in open loop; drop --controller safe-grip")
         rec = read_torques(args.torque, gripper=g)
@@ -159,10 +191,12 @@ def run(args) -> int:
         ctrl = OpenLoop(Replay(tuple(rec.t), tuple(rec.tau[:, 0]), hold=hold),
                         Replay(tuple(rec.t), tuple(rec.tau[:, 1]), hold=hold))
     elif args.controller == "open-loop":
+        args.input = args.input or "sine"
         amp = 5e-11 if args.amplitude is None else args.amplitude
         exc = Zero() if args.input == "none" else _excitation(args.input, amp, args.duration, args.seed, offset=-1e-10)
         ctrl = OpenLoop(exc, Zero())
     else:
+        args.input = args.input or "sine"
         amp = 1e-11 if args.amplitude is None else args.amplitude
         exc = Zero() if args.input == "none" else _excitation(args.input, amp, args.duration, args.seed)
         if args.hold not in (None, "zoh"):
@@ -184,6 +218,9 @@ def run(args) -> int:
     print(f"wrote {len(df)} samples ({args.duration:g} s at {args.rate:g} Hz, engine {args.engine}) "
           f"of {_describe(tissue)} to {args.out}")
     grip = df.attrs.get("grip")
-    if grip:
+    if grip and "force_ratio" in grip:
+        print(f"adaptive grip: {grip['status']}: {grip['reason']}; peak |force| = {grip['force_ratio']:.3f} "
+              f"--force-max (held {-grip['force_ref']:.3g} N)")
+    elif grip:
         print(f"safe grip: {grip['status']}: {grip['reason']}")
     return 0

@@ -1,0 +1,292 @@
+"""Compiled kernels of the estimate-aware safe grip (:mod:`microgrip.adaptive`).
+
+A module of its own on purpose: the digital safe grip's kernels (:mod:`microgrip._compiled`) are
+called, not edited. The online estimator is least squares on the stacked regression of paper eqs
+(7)-(8), kept as its normal equations (2 x 2 per joint) and written here rather than calling the
+U-D RLS of :mod:`estimators.rls`: that kernel runs over a whole record's arrays and returns its
+history, its per-row update is a private helper whose honest covariance (Newey-West sums in ring
+buffers) is tied to the batch layout, and a closed loop needs the estimate after every sample inside
+the same compiled loop that steps the plant. With lam = 1 the normal equations give the estimate of
+RLS with lam = 1 and a diffuse prior (the paper's p0 = 1e20); lam < 1 is exponential forgetting.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._compiled import discrete_safe_grip, interval
+from ._numba_cache import cached_jit
+from .kinematics import deformation_gp_core
+from .layout import CP_KI, CP_KP, CP_WF, GP_C2, GP_C4, GP_I2, GP_I4, GP_K2, GP_K4
+
+_jit = cached_jit()
+
+# --- AdaptiveGrip.as_array() -------------------------------------------------------------------
+#: force limit F (N), budget fraction, dither share, deformation cap (m), loop crossover (rad/s),
+#: kp / ki (s), reference rise (s), dither rise (s), start fraction, confidence threshold,
+#: forgetting factor, ki floor, ki cap (N m/(rad s)), sigmas of the bound, residual-variance time (s),
+#: warm-up (s) before the first estimate is used, covariance inflation (residual correlation), relative
+#: floor of the box's half-width
+(AP_F, AP_BUDGET, AP_DSHARE, AP_UGRIP, AP_WC, AP_KPR, AP_RISE, AP_DRISE, AP_START, AP_CONF, AP_LAM, AP_KIMIN,
+ AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR) = range(18)
+N_AP = 18
+#: the per-sample outputs of the loop (columns of ``a_out``)
+(A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI) = range(11)
+N_A = 11
+#: a stiffness (N/m) or damping (N s/m) this large is rigid for the jaws: an unknown sample's bound
+RIGID = 1e3
+#: prior sigmas of c (N s/m) and k (N/m) around 0: far above any sample this gripper can hold
+PRIOR_C, PRIOR_K = 1e-1, 1e1
+#: the least fraction of a regressor's energy the bias compensation leaves
+KEEP = 0.05
+
+
+@_jit
+def _keep(a, n):
+    return max(a - n, KEEP * a)
+
+
+@_jit
+def _open_loop(w, k, c, gp, s):
+    """(F / tau2, th4 / tau2) of the linearised gripper at w (rad/s), complex; s2 = s4 = s."""
+    jw = 1j * w
+    j2 = gp[GP_K2] - gp[GP_I2] * w * w + jw * gp[GP_C2]
+    j4 = gp[GP_K4] - gp[GP_I4] * w * w + jw * gp[GP_C4]
+    z = k + jw * c
+    hf = (z * s / j2) / (1.0 + z * s * s * (1.0 / j2 + 1.0 / j4))
+    return hf, hf * s / j4
+
+
+@_jit
+def force_gain(w, k, c, kp, ki, wf, h, gp, s):
+    """|F / tau2| at w (rad/s) with the PI on the low-passed th4 closing the loop (its hold a
+    half-sample delay): the force per unit dither torque (see :class:`microgrip.adaptive.AdaptiveGrip`)."""
+    hf, g4 = _open_loop(w, k, c, gp, s)
+    jw = 1j * w
+    lf = wf * wf / ((jw + wf) * (jw + wf))
+    ctrl = (kp + ki / jw) * lf * np.exp(-0.5 * jw * h)
+    return abs(hf / (1.0 + ctrl * g4))
+
+
+@_jit
+def dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, wf, h, gp, s):
+    """Largest sum over the tones of amp_i |F / tau2|(w_i) at the corners of the (k, c) box, N."""
+    worst = 0.0
+    for a in range(2):
+        kk = k_lo if a == 0 else k_hi
+        for b in range(2):
+            cc = c_lo if b == 0 else c_hi
+            tot = 0.0
+            for i in range(amp.shape[0]):
+                tot += abs(amp[i]) * force_gain(2.0 * math.pi * freq[i], kk, cc, kp, ki, wf, h, gp, s)
+            worst = max(worst, tot)
+    return worst
+
+
+@_jit
+def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, fz, ap, exc, amp, freq, kern, kd, noise,
+                       x_out, c_out, tau_out, a_out, ws):
+    """The estimate-aware digital safe grip around the gripper, sample by sample.
+
+    As :func:`microgrip._compiled.digital_safe_grip_loop` (same plant step, same safe-grip law on
+    the measured angles), with at each sample, before the law: the reference force and dither gain
+    from the current estimate and its bound, the PI gains scheduled on the bound; after it: the
+    sample (measured angles, held torque) enters a ring of ``2 M + 1`` samples and the row centred
+    M samples back (the regressors' smoothing ``kern`` (3, 2 M + 1): value, rate, acceleration) updates
+    the least squares, bias-compensated: the moments the angle noise puts into the regressors (``kd``:
+    the kernels' inner products K00, K11, K22, K01, K02, K12; the noise variance of each angle from
+    its fourth differences, 70 sigma^2 for white noise) are subtracted from the normal equations, so
+    the errors-in-variables attenuation of c (which the derived rates carry) is removed to first
+    order. ``exc`` is the dither at full amplitude (tones ``amp`` N m at ``freq`` Hz).
+    Returns (status, failed interval or -1).
+    """
+    n = t.shape[0]
+    nx = x0.shape[0]
+    x = x0.copy()
+    cp = cp0.copy()
+    ys = np.empty(nx)
+    tp = np.zeros((4, 2))
+    S = np.zeros((nx, nx + P.shape[1]))
+    z, f, fd = c0[0], c0[1], c0[2]
+    it = 0
+    n_t = t_switch.shape[0]
+    nk = kern.shape[1]
+    ring = np.zeros((nk, 3))
+    _, s2_n, s4_n = deformation_gp_core(0.0, 0.0, gp)
+    s = 0.5 * (s2_n + s4_n)
+    wf = cp[CP_WF]
+    budget = ap[AP_F] * ap[AP_BUDGET]
+    lam = ap[AP_LAM]
+    alpha = min(1.0, h / ap[AP_TAUE])
+    nsig = ap[AP_NSIG]
+    # normal equations per joint: a00, a01, a11, b0, b1; residual variance per joint
+    A = np.zeros((2, 5))
+    N = np.zeros((2, 5))
+    v = np.zeros(2)
+    nv = np.zeros(2)  # sums of squared fourth differences of the measured angles
+    n_d4 = 0
+    hist = np.zeros((5, 2))
+    rows = 0
+    warm = int(math.ceil(ap[AP_WARM] / h))
+    w0, w1 = 0.0, 0.0
+    p00, p11 = math.inf, math.inf
+    have = False
+    fref, gain = 0.0, 0.0
+    tau_prev = 0.0
+    ki_rigid = ap[AP_WC] / plant_gain_rigid(ap[AP_WC], gp, s)
+    for k in range(n):
+        while it + 1 < n_t and t_switch[it + 1] <= t[k]:
+            it += 1
+        for r in range(nx):
+            x_out[k, r] = x[r]
+        th2m = x[0] + noise[k, 0]
+        th4m = x[1] + noise[k, 1]
+        for i in range(4):
+            hist[i, 0] = hist[i + 1, 0]
+            hist[i, 1] = hist[i + 1, 1]
+        hist[4, 0] = th2m
+        hist[4, 1] = th4m
+        if k >= 4:
+            for j in range(2):
+                d4 = hist[4, j] - 4.0 * hist[3, j] + 6.0 * hist[2, j] - 4.0 * hist[1, j] + hist[0, j]
+                nv[j] += d4 * d4
+            n_d4 += 1
+        # --- the law's settings from the estimate and its bound -----------------------------
+        if have:
+            sk = max(math.sqrt(max(p11, 0.0)), ap[AP_FLOOR] * abs(w1) / nsig)
+            sc = max(math.sqrt(max(p00, 0.0)), ap[AP_FLOOR] * abs(w0) / nsig)
+            k_hi = min(max(w1, 0.0) + nsig * sk, RIGID)
+            c_hi = min(max(w0, 0.0) + nsig * sc, RIGID)
+            k_lo = min(max(w1 - nsig * sk, 0.0), k_hi)
+            c_lo = min(max(w0 - nsig * sc, 0.0), c_hi)
+            converged = w1 > 0.0 and sk <= ap[AP_CONF] * w1
+        else:
+            k_hi, c_hi, k_lo, c_lo = RIGID, RIGID, 0.0, 0.0
+            converged = False
+        g_wc = plant_gain_at(ap[AP_WC], k_hi, c_hi, gp, s)
+        ki = min(max(ap[AP_WC] / g_wc, max(ap[AP_KIMIN], ki_rigid)), ap[AP_KIMAX])
+        kp = ap[AP_KPR] * ki
+        d_unit = dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, wf, h, gp, s)
+        g_target = 1.0 if d_unit <= 0.0 else min(1.0, ap[AP_DSHARE] * budget / d_unit)
+        gain = min(g_target, gain + h / ap[AP_DRISE])
+        target = budget - gain * d_unit
+        if not converged:
+            target = min(target, ap[AP_START] * budget)
+        elif ap[AP_UGRIP] > 0.0:
+            target = min(target, w1 * ap[AP_UGRIP])
+        target = max(target, 0.0)
+        fref = min(target, fref + budget * h / ap[AP_RISE])
+        th4_ref = -s4_n * fref / gp[GP_K4]
+        cp[CP_KP] = kp
+        cp[CP_KI] = ki
+        tau, z1, f1, fd1, _, raw = discrete_safe_grip(z, f, fd, th2m, th4m, th4_ref, gain * exc[k], cp, gp, fz, h)
+        c_out[k, 0] = z
+        c_out[k, 1] = f
+        c_out[k, 2] = fd
+        c_out[k, 3] = raw
+        tau_out[k] = tau
+        a_out[k, A_TH4REF] = th4_ref
+        a_out[k, A_FREF] = -fref
+        a_out[k, A_UREF] = -fref / w1 if (have and w1 > 0.0) else math.nan
+        a_out[k, A_BOUND] = fref + gain * d_unit
+        a_out[k, A_GAIN] = gain
+        a_out[k, A_CHAT] = w0 if have else math.nan
+        a_out[k, A_KHAT] = w1 if have else math.nan
+        a_out[k, A_CSTD] = math.sqrt(p00) if have else math.nan
+        a_out[k, A_KSTD] = math.sqrt(p11) if have else math.nan
+        a_out[k, A_KI] = ki
+        a_out[k, A_FHAT] = math.nan
+        # --- the estimator: this sample into the ring, the row M samples back ----------------------
+        taubar = tau if k == 0 else 0.5 * (tau_prev + tau)  # what a low-pass sees of the held torque
+        tau_prev = tau
+        for i in range(nk - 1):
+            ring[i, 0] = ring[i + 1, 0]
+            ring[i, 1] = ring[i + 1, 1]
+            ring[i, 2] = ring[i + 1, 2]
+        ring[nk - 1, 0] = th2m
+        ring[nk - 1, 1] = th4m
+        ring[nk - 1, 2] = taubar
+        if k >= nk - 1:
+            sm0 = sm1 = sm2 = r0 = r1 = a0 = a1 = 0.0
+            for i in range(nk):
+                sm0 += kern[0, i] * ring[i, 0]
+                sm1 += kern[0, i] * ring[i, 1]
+                sm2 += kern[0, i] * ring[i, 2]
+                r0 += kern[1, i] * ring[i, 0]
+                r1 += kern[1, i] * ring[i, 1]
+                a0 += kern[2, i] * ring[i, 0]
+                a1 += kern[2, i] * ring[i, 1]
+            u, s2, s4 = deformation_gp_core(sm0, sm1, gp)
+            ud = s2 * r0 - s4 * r1
+            y = (gp[GP_I2] * a0 + gp[GP_C2] * r0 + gp[GP_K2] * sm0 - sm2, gp[GP_I4] * a1 + gp[GP_C4] * r1
+                 + gp[GP_K4] * sm1)
+            ph = ((-s2 * ud, -s2 * u), (s4 * ud, s4 * u))
+            if have:
+                a_out[k, A_FHAT] = w0 * ud + w1 * u  # at the row's time, M samples back
+            # the noise moments of this row (linearised kinematics): E[phi_n phi_n^T], E[phi_n y_n]
+            v2 = nv[0] / (70.0 * n_d4)
+            v4 = nv[1] / (70.0 * n_d4)
+            sv = s2 * s2 * v2 + s4 * s4 * v4
+            e_dd, e_du, e_uu = sv * kd[1], sv * kd[3], sv * kd[0]
+            e_d1 = s2 * v2 * (gp[GP_I2] * kd[5] + gp[GP_C2] * kd[1] + gp[GP_K2] * kd[3])
+            e_u1 = s2 * v2 * (gp[GP_I2] * kd[4] + gp[GP_C2] * kd[3] + gp[GP_K2] * kd[0])
+            e_d2 = -s4 * v4 * (gp[GP_I4] * kd[5] + gp[GP_C4] * kd[1] + gp[GP_K4] * kd[3])
+            e_u2 = -s4 * v4 * (gp[GP_I4] * kd[4] + gp[GP_C4] * kd[3] + gp[GP_K4] * kd[0])
+            nm = ((s2 * s2, -s2 * e_d1, -s2 * e_u1), (s4 * s4, s4 * e_d2, s4 * e_u2))
+            for j in range(2):
+                N[j, 0] = lam * N[j, 0] + nm[j][0] * e_dd
+                N[j, 1] = lam * N[j, 1] + nm[j][0] * e_du
+                N[j, 2] = lam * N[j, 2] + nm[j][0] * e_uu
+                N[j, 3] = lam * N[j, 3] + nm[j][1]
+                N[j, 4] = lam * N[j, 4] + nm[j][2]
+            for j in range(2):
+                e = y[j] - ph[j][0] * w0 - ph[j][1] * w1
+                v[j] = e * e if rows == 0 else v[j] + alpha * (e * e - v[j])
+                A[j, 0] = lam * A[j, 0] + ph[j][0] * ph[j][0]
+                A[j, 1] = lam * A[j, 1] + ph[j][0] * ph[j][1]
+                A[j, 2] = lam * A[j, 2] + ph[j][1] * ph[j][1]
+                A[j, 3] = lam * A[j, 3] + ph[j][0] * y[j]
+                A[j, 4] = lam * A[j, 4] + ph[j][1] * y[j]
+            rows += 1
+            if rows >= warm and v[0] > 0.0 and v[1] > 0.0:
+                # the compensation never removes more than (1 - KEEP) of a regressor's energy (where the
+                # noise is most of it the parameter is then poorly determined, not negative-definite);
+                # a weak prior (PRIOR_C, PRIOR_K around 0) keeps the 2 x 2 system solvable
+                q00 = _keep(A[0, 0], N[0, 0]) / v[0] + _keep(A[1, 0], N[1, 0]) / v[1] + 1.0 / (PRIOR_C * PRIOR_C)
+                q01 = (A[0, 1] - N[0, 1]) / v[0] + (A[1, 1] - N[1, 1]) / v[1]
+                q11 = _keep(A[0, 2], N[0, 2]) / v[0] + _keep(A[1, 2], N[1, 2]) / v[1] + 1.0 / (PRIOR_K * PRIOR_K)
+                b0 = (A[0, 3] - N[0, 3]) / v[0] + (A[1, 3] - N[1, 3]) / v[1]
+                b1 = (A[0, 4] - N[0, 4]) / v[0] + (A[1, 4] - N[1, 4]) / v[1]
+                if q00 > 0.0 and q11 > 0.0:
+                    d0 = math.sqrt(q00)
+                    d1 = math.sqrt(q11)
+                    rho = q01 / (d0 * d1)
+                    den = 1.0 - rho * rho
+                    if den > 1e-12:
+                        w0 = (b0 / d0 - rho * b1 / d1) / den / d0
+                        w1 = (b1 / d1 - rho * b0 / d0) / den / d1
+                        p00 = ap[AP_KAPPA] / (q00 * den)
+                        p11 = ap[AP_KAPPA] / (q11 * den)
+                        have = True
+        if k == n - 1:
+            break
+        st = interval(x, tau, 0.0, k, t, h, nsub, model_id, P, SC, t_switch, it, gp, ys, tp, S, ws)
+        if st != 0:
+            return st, k
+        z, f, fd = z1, f1, fd1
+    return 0, -1
+
+
+@_jit
+def plant_gain_at(w, k, c, gp, s):
+    """|th4 / tau2| of the open loop at w (rad/s): what the PI's gains are scheduled on."""
+    _, g4 = _open_loop(w, k, c, gp, s)
+    return abs(g4)
+
+
+@_jit
+def plant_gain_rigid(w, gp, s):
+    """|th4 / tau2| at w with a rigid sample: the largest the plant's gain can be."""
+    return plant_gain_at(w, RIGID, RIGID, gp, s)
