@@ -1,0 +1,121 @@
+"""The estimate-aware safe grip (issue 10, item 2): force below F whatever the tissue, the grip
+reached, the bad settings refused in one line (exit 2 from the CLI, a MicrogripError from the API)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from microgrip.adaptive import ADAPTIVE_COLUMNS, AdaptiveGrip, dithered_grip_status
+from microgrip.cli import main
+from microgrip.controller import SafeGrip
+from microgrip.errors import MicrogripError, SettingError
+from microgrip.measure import Noise
+from microgrip.params import Tissue
+from microgrip.signals import Chirp, Sine
+from microgrip.simulate import simulate
+
+F = 1.5e-9  # N: the fixed grip's static force at th4_ref = -5e-6 rad is ~1.0e-9 N
+STIFF = Tissue(c=1e-4, k=1e-2)
+SOFT = Tissue(c=1e-5, k=1e-4)
+
+
+def _run(tissue, ctrl, duration=2.5):
+    return simulate(tissue, ctrl, duration=duration, rate=10_000.0, noise=Noise.angles(40.0, seed=3))
+
+
+@pytest.fixture(scope="module")
+def adaptive_runs():
+    return {name: _run(tis, AdaptiveGrip(force_max=F)) for name, tis in (("stiff", STIFF), ("soft", SOFT))}
+
+
+@pytest.mark.parametrize("kwargs,needle", [
+    ({"force_max": 0.0}, "force_max"),
+    ({"force_max": -1e-9}, "force_max"),
+    ({"force_max": float("nan")}, "force_max"),
+    ({"force_max": F, "estimator": "magic"}, "estimator"),
+    ({"force_max": F, "margin": 1.0}, "margin"),
+    ({"force_max": F, "u_grip": 40e-6}, "u_grip"),
+    ({"force_max": F, "dither": Chirp(1e-11)}, "sum of sines"),
+    ({"force_max": F, "dither": Sine(1e-11, 20.0, offset=1e-11)}, "sum of sines"),
+])
+def test_bad_settings_are_one_line_errors(kwargs, needle):
+    with pytest.raises(MicrogripError) as info:
+        AdaptiveGrip(**kwargs)
+    assert needle in str(info.value) and "\n" not in str(info.value)
+
+
+def test_dt_must_match_the_record():
+    with pytest.raises(SettingError, match="does not match"):
+        simulate(STIFF, AdaptiveGrip(force_max=F, dt=1e-3), duration=0.1, rate=10_000.0)
+    with pytest.raises(SettingError, match="fast engine"):
+        simulate(STIFF, AdaptiveGrip(force_max=F), duration=0.1, rate=10_000.0, engine="control")
+
+
+@pytest.mark.parametrize("name", ["stiff", "soft"])
+def test_force_stays_below_the_limit_and_the_grip_is_reached(adaptive_runs, name):
+    df = adaptive_runs[name]
+    assert set(ADAPTIVE_COLUMNS) <= set(df.columns)
+    peak = float(np.abs(df["force_true"]).max())
+    assert peak <= 1.05 * F
+    grip = df.attrs["grip"]
+    assert grip["reached"], grip["reason"]
+    assert grip["force_ratio"] == pytest.approx(peak / F)
+    # the grip holds a real force, most of the budget left by the dither (not a timid 0)
+    tail = df["force_true"].iloc[-2000:].mean()
+    assert -F < tail < -0.5 * F
+    assert df["force_bound"].max() <= (1 - AdaptiveGrip(force_max=F).margin) * F * (1 + 1e-12)
+
+
+def test_online_estimate_converges_on_both(adaptive_runs):
+    for name, tis in (("stiff", STIFF), ("soft", SOFT)):
+        last = adaptive_runs[name].iloc[-1]
+        assert last.k_hat == pytest.approx(tis.k, rel=0.05), name
+        assert abs(last.k_hat - tis.k) <= 4 * last.k_std, name
+
+
+def test_the_dither_adapts_to_the_tissue(adaptive_runs):
+    # a stiff sample takes much more force per unit dither: its dither is scaled down further
+    assert adaptive_runs["stiff"]["dither_gain"].iloc[-1] < 0.5 * adaptive_runs["soft"]["dither_gain"].iloc[-1]
+
+
+def test_fixed_grip_with_the_same_dither_over_squeezes_the_stiff_sample():
+    ctrl = SafeGrip(discrete=True, excitation=AdaptiveGrip(force_max=F).dither)
+    df = _run(STIFF, ctrl)
+    assert float(np.abs(df["force_true"]).max()) > 2 * F
+    # and without a dither it cannot settle on the soft one within the record
+    soft = _run(SOFT, SafeGrip(discrete=True))
+    assert not soft.attrs["grip"]["reached"]
+
+
+def test_dithered_status_judges_the_controller_torque():
+    t = np.linspace(0, 2, 20001)
+    tau = 1e-9 + 1e-10 * np.sin(2 * np.pi * 2.0 * t)  # a 2 Hz tone left in the torque
+    ctrl = SafeGrip(th4_ref=-5e-6, discrete=True)
+    th4 = np.full_like(t, -5e-6)
+    assert dithered_grip_status(ctrl, t, th4, tau, np.full_like(t, -1e-7), 2.0)["reached"]
+
+
+def test_cli_writes_the_record(tmp_path, capsys):
+    out = tmp_path / "adaptive.csv"
+    assert main(["simulate", "--c", "1e-4", "--k", "1e-2", "--controller", "adaptive-grip", "--force-max", "1.5e-9",
+                 "--duration", "0.5", "--snr-db", "40", "--quiet", "--out", str(out)]) == 0
+    df = pd.read_csv(out)
+    assert {"force_bound", "k_hat", "th4_ref"} <= set(df.columns) and len(df) == 5001
+    assert np.abs(df["force_true"]).max() <= 1.05 * 1.5e-9
+    assert "adaptive grip:" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["--controller", "adaptive-grip", "--force-max", "0"], "--force-max"),
+    (["--controller", "adaptive-grip", "--force-max", "-1e-9"], "--force-max"),
+    (["--controller", "adaptive-grip"], "--force-max"),
+    (["--force-max", "1e-9"], "adaptive-grip"),
+    (["--controller", "adaptive-grip", "--force-max", "1e-9", "--input", "chirp"], "--input"),
+    (["--controller", "adaptive-grip", "--force-max", "1e-9", "--hold", "cubic"], "--hold"),
+])
+def test_cli_bad_settings_one_line_exit_2(tmp_path, capsys, argv, needle):
+    out = tmp_path / "out.csv"
+    assert main(["simulate", "--duration", "0.1", "--quiet", *argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and needle in err, err
+    assert not out.exists()
