@@ -43,7 +43,6 @@ from microgrip.errors import MicrogripError
 from microgrip.measure import Noise
 from microgrip.params import Tissue
 from microgrip.records import record_from_frame, write_all
-from microgrip.signals import Multisine
 
 TISSUE_SEED = 20261010
 CONTROLLERS = ("adaptive", "fixed", "fixed-dither")

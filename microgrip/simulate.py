@@ -187,7 +187,7 @@ def _integrate_control(seg_times, x0, sys, mode, params, scale, rtol):
     return states
 
 
-def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLoop | None = None, *,
+def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLoop | AdaptiveGrip | None = None, *,
              gripper: GripperParams | None = None, duration: float = 10.0, rate: float = 10_000.0,
              engine: str = "fast", noise: Noise | None = None, rate_sensor: bool = False, initial_state=None,
              rtol: float | None = None, substeps: int | None = None, progress: bool = False) -> pd.DataFrame:
@@ -199,9 +199,11 @@ def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLo
         The sample: :class:`~microgrip.params.Tissue` (Kelvin-Voigt c N s/m, k N/m),
         :class:`~microgrip.tissue.HuntCrossley` or :class:`~microgrip.tissue.Zener`, or a schedule
         of samples of one model over time.
-    controller : SafeGrip or OpenLoop, optional
+    controller : SafeGrip, OpenLoop or AdaptiveGrip, optional
         The safe-grip controller (default; ``SafeGrip(discrete=True)``: the digital one at
-        ``rate``) or directly given torques.
+        ``rate``), directly given torques, or the estimate-aware digital safe grip
+        (:class:`~microgrip.adaptive.AdaptiveGrip`: fast engine only; its table adds
+        :data:`~microgrip.adaptive.ADAPTIVE_COLUMNS`).
     gripper : GripperParams, optional
         The paper's gripper by default.
     duration : float
