@@ -47,6 +47,7 @@ import pandas as pd
 import scipy.integrate
 from tqdm.auto import tqdm
 
+from .adaptive import AdaptiveGrip
 from .controller import (
     CONTROLLER_STATES,
     OpenLoop,
@@ -186,7 +187,7 @@ def _integrate_control(seg_times, x0, sys, mode, params, scale, rtol):
     return states
 
 
-def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLoop | None = None, *,
+def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLoop | AdaptiveGrip | None = None, *,
              gripper: GripperParams | None = None, duration: float = 10.0, rate: float = 10_000.0,
              engine: str = "fast", noise: Noise | None = None, rate_sensor: bool = False, initial_state=None,
              rtol: float | None = None, substeps: int | None = None, progress: bool = False) -> pd.DataFrame:
@@ -198,9 +199,11 @@ def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLo
         The sample: :class:`~microgrip.params.Tissue` (Kelvin-Voigt c N s/m, k N/m),
         :class:`~microgrip.tissue.HuntCrossley` or :class:`~microgrip.tissue.Zener`, or a schedule
         of samples of one model over time.
-    controller : SafeGrip or OpenLoop, optional
+    controller : SafeGrip, OpenLoop or AdaptiveGrip, optional
         The safe-grip controller (default; ``SafeGrip(discrete=True)``: the digital one at
-        ``rate``) or directly given torques.
+        ``rate``), directly given torques, or the estimate-aware digital safe grip
+        (:class:`~microgrip.adaptive.AdaptiveGrip`: fast engine only; its table adds
+        :data:`~microgrip.adaptive.ADAPTIVE_COLUMNS`).
     gripper : GripperParams, optional
         The paper's gripper by default.
     duration : float
@@ -242,6 +245,12 @@ def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLo
         ``df.attrs`` holds ``engine``, ``controller`` and, under the safe grip, ``digital`` and
         ``grip``: whether th4_ref was reached, or why not (:func:`microgrip.controller.grip_status`).
     """
+    if isinstance(controller, AdaptiveGrip):
+        from .adaptive import simulate_adaptive
+
+        return simulate_adaptive(tissue, controller, gripper=gripper, duration=duration, rate=rate, engine=engine,
+                                 noise=noise, rate_sensor=rate_sensor, initial_state=initial_state, rtol=rtol,
+                                 substeps=substeps, progress=progress)
     ctrl = SafeGrip() if controller is None else controller
     rtol = DEFAULT_RTOL.get(engine, 1e-9) if rtol is None else rtol
     schedule = _validate(duration, rate, engine, rtol, ctrl, tissue)
