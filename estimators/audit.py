@@ -52,7 +52,7 @@ from microgrip.regressors import Differentiator, build_regression
 from microgrip.tissue import model_class
 from microgrip.validation import integer
 
-from .base import Context, RegressionEstimator
+from .base import BatchEstimator, Context, RegressionEstimator
 
 __all__ = ["Audit", "audit_regression", "REPLICAS"]
 
@@ -75,15 +75,17 @@ def _seed(record: Record) -> int:
     return int.from_bytes(h.digest()[:8], "little")
 
 
-def audit_regression(estimator: RegressionEstimator, record: Record, gripper: GripperParams,
+def audit_regression(estimator: RegressionEstimator | BatchEstimator, record: Record, gripper: GripperParams,
                      calibration: Calibration, *, derivatives: str = "derive",
                      differentiator: Differentiator | None = None, replicas: int = REPLICAS) -> Audit | None:
     """Bias and spread of ``estimator`` on replicas of ``record`` (see the module docstring).
 
     Parameters
     ----------
-    estimator : RegressionEstimator
-        Its settings are used (a clone runs on each replica; ``estimator`` itself is untouched).
+    estimator : RegressionEstimator or BatchEstimator
+        Its settings are used (a clone runs on each replica; ``estimator`` itself is untouched). A
+        batch estimator (one that declares :attr:`~estimators.base.BatchEstimator.audited`) fits
+        each replica record.
     record : Record
         The record the estimator ran on.
     gripper : GripperParams
@@ -123,8 +125,12 @@ def audit_regression(estimator: RegressionEstimator, record: Record, gripper: Gr
         est = estimator.clone()
         est.reset(Context(gripper=gripper, dt=record.dt, theta0=(float(theta[0, 0]), float(theta[0, 1])),
                           calibration=calibration))
-        reg = build_regression(rep, gripper, joints=est.joints, derivatives="derive", differentiator=differentiator,
-                               hold=calibration.hold)
-        errors.append(np.asarray(est.run_batch(reg.y, reg.phi).estimate, float) - p[None, :])
+        if isinstance(est, BatchEstimator):
+            res = est.fit(rep)
+        else:
+            reg = build_regression(rep, gripper, joints=est.joints, derivatives="derive",
+                                   differentiator=differentiator, hold=calibration.hold)
+            res = est.run_batch(reg.y, reg.phi)
+        errors.append(np.asarray(res.estimate, float) - p[None, :])
     e = np.stack(errors)  # (replicas, n, p)
     return Audit(bias=e.mean(axis=0), spread=e.std(axis=0, ddof=1), replicas=replicas, truth=p)

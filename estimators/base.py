@@ -235,6 +235,9 @@ class BatchEstimator(Estimator):
     """An estimator that needs the whole record at once (offline)."""
 
     kind: ClassVar[str] = "batch"
+    #: True when the covariance omits a bias the estimator shares with the regressions (errors in
+    #: variables): :func:`estimators.runner.run` then audits it (:mod:`estimators.audit`).
+    audited: ClassVar[bool] = False
 
     @abc.abstractmethod
     def fit(self, record: Record) -> BatchResult:

@@ -84,10 +84,11 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         the estimator re-opens its covariance (:meth:`Estimator.reopen`), and the history gets a
         ``change`` column (1 at the alarms). Recursive estimators only.
     audit : bool
-        Regression estimators of (c, k): run the parametric-bootstrap audit (:mod:`estimators.audit`)
-        on replicas of the record made from the calibration's output-error fit, add ``<p>_bias``
-        (the estimator's systematic error on such data, SI) and make ``<p>_std`` its root mean
-        square error ``sqrt(max(std, spread)^2 + bias^2)``, so that the error bar includes the
+        Regression estimators of (c, k) and batch ones that declare ``audited``: run the
+        parametric-bootstrap audit (:mod:`estimators.audit`) on replicas of the record made from
+        the calibration's output-error fit, add ``<p>_bias`` (the estimator's systematic error on
+        such data, SI) and make ``<p>_std`` its root mean square error
+        ``sqrt(max(std, spread)^2 + bias^2)`` (the spread alone where std is not finite), so that the
         errors-in-variables bias no covariance formula sees. Skipped (``attrs['audit']`` says why)
         with change detection, measured derivatives, or no fit.
 
@@ -150,7 +151,8 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         change[alarms] = 1
         hist["change"] = change
         hist.attrs["alarms_s"] = [float(t[a]) for a in alarms]
-    if audit and isinstance(estimator, RegressionEstimator):
+    if audit and (isinstance(estimator, RegressionEstimator)
+                  or (isinstance(estimator, BatchEstimator) and estimator.audited)):
         _add_audit(hist, estimator, record, g, calibration, names, derivatives, differentiator, detect)
     if bound:
         _add_bound(hist, record, g, calibration, names, index)
@@ -188,7 +190,7 @@ def _run_detecting(estimator: Estimator, args: tuple, detect: Detector, dt: floa
     return out, np.array(alarms, dtype=int)
 
 
-def _add_audit(hist: pd.DataFrame, estimator: RegressionEstimator, record: Record, gripper: GripperParams,
+def _add_audit(hist: pd.DataFrame, estimator: Estimator, record: Record, gripper: GripperParams,
                calibration: Calibration, names: tuple[str, ...], derivatives: str,
                differentiator: Differentiator | None, detect: Detector | None) -> None:
     """``<p>_bias`` columns and ``<p>_std`` made the root mean square error (in place)."""
@@ -206,7 +208,11 @@ def _add_audit(hist: pd.DataFrame, estimator: RegressionEstimator, record: Recor
         std = hist[f"{p}_std"].to_numpy()
         hist[f"{p}_bias"] = found.bias[:, j]
         with np.errstate(invalid="ignore"):
-            hist[f"{p}_std"] = np.hypot(np.fmax(std, found.spread[:, j]), found.bias[:, j])
+            # an estimator without a covariance of its own (inf: e.g. too few blocks) takes the
+            # replicas' spread, an empirical one of the same estimator on the same data
+            spread = found.spread[:, j]
+            own = np.where(np.isfinite(std), np.fmax(std, spread), spread)
+            hist[f"{p}_std"] = np.hypot(own, found.bias[:, j])
     hist.attrs["audit"] = {"replicas": found.replicas, "truth": [float(v) for v in found.truth]}
 
 
