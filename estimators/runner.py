@@ -111,12 +111,15 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
              "kind": estimator.kind, "calibration": calibration.to_dict()}
     estimator.reset(context)
     alarms = None
+    guard = 0
     if isinstance(estimator, RegressionEstimator):
         reg = build_regression(record, g, joints=estimator.joints, derivatives=derivatives,
                                differentiator=differentiator, hold=calibration.hold)
         attrs.update(joints=estimator.joints, derivatives=derivatives)
         args = (reg.y, reg.phi)
         t, index = reg.t, reg.index
+        if derivatives == "derive":  # a row sees the samples within the smoothing filter's margin either side
+            guard = 2 * (differentiator or Differentiator()).margin(record.dt)
     elif isinstance(estimator, StateEstimator):
         args = (record.t, record.theta, record.tau)
         t, index = record.t, np.arange(record.n)
@@ -134,7 +137,7 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         if detect is None:
             res = estimator.run_batch(*args)
         else:
-            res, alarms = _run_detecting(estimator, args, detect, record.dt)
+            res, alarms = _run_detecting(estimator, args, detect, record.dt, guard)
     names = estimator.param_names
     hist = history_frame(t, names, res, attrs)
     if alarms is not None:
@@ -147,9 +150,17 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
     return hist
 
 
-def _run_detecting(estimator: Estimator, args: tuple, detect: Detector, dt: float) -> tuple[BatchResult, np.ndarray]:
+def _run_detecting(estimator: Estimator, args: tuple, detect: Detector, dt: float,
+                   guard: int = 0) -> tuple[BatchResult, np.ndarray]:
     """run_batch with change detection: at each alarm the estimator is rewound to the alarm's sample,
-    re-opened, and run on; exactly what a per-sample loop with the detector would do."""
+    re-opened, and run on; exactly what a per-sample loop with the detector would do.
+
+    ``guard`` (rows): a smoothed regression's rows mix the samples up to its filter's margin either
+    side, so the switch lies within ``guard / 2`` rows before the alarm (the residuals see it early)
+    or after it, and the rows up to ``guard`` after the alarm may mix both samples. The estimator
+    follows them (re-opened at the alarm) and is re-opened once more after them, so that what it
+    learns from the mixed rows does not stay in the new sample's estimate (with lam = 1, for good).
+    Detection resumes after the guard."""
     import copy
 
     n = len(args[0])
@@ -174,6 +185,11 @@ def _run_detecting(estimator: Estimator, args: tuple, detect: Detector, dt: floa
         alarms.append(start + a)
         estimator.reopen()
         start = start + a + 1
+        g = min(guard, n - start)
+        if g > 0:
+            parts.append(estimator.run_batch(*(c[start: start + g] for c in args)))
+            estimator.reopen()
+            start += g
     out = BatchResult(*(np.concatenate([getattr(p, f) for p in parts]) for f in BatchResult._fields))
     return out, np.array(alarms, dtype=int)
 
