@@ -142,14 +142,17 @@ def fit_whitener(e: np.ndarray, max_order: int) -> Whitener:
     return Whitener(scale, coef, np.linalg.inv(np.linalg.cholesky(S)))
 
 
-def cusum(llr: np.ndarray, h: float) -> int | None:
-    """First index at which ``g_k = max(0, g_{k-1} + llr_k)`` (g_-1 = 0) exceeds ``h``, or None.
+def cusum(llr: np.ndarray, h: float, g0: float = 0.0) -> tuple[int | None, float]:
+    """First index at which ``g_k = max(0, g_{k-1} + llr_k)`` (``g_-1 = g0``) exceeds ``h`` (or None),
+    and the last ``g``.
 
-    Vectorised: ``g_k = S_k - min(0, min_{j<=k} S_j)`` with ``S`` the cumulative sum."""
+    Vectorised: ``g_k = S_k - min(-g0, min_{j<=k} S_j)`` with ``S`` the cumulative sum."""
+    if llr.size == 0:
+        return None, g0
     S = np.cumsum(llr)
-    g = S - np.minimum(np.minimum.accumulate(S), 0.0)
+    g = S - np.minimum(np.minimum.accumulate(S), -g0)
     hit = np.flatnonzero(g > h)
-    return int(hit[0]) if hit.size else None
+    return (int(hit[0]) if hit.size else None), float(g[-1])
 
 
 @dataclass(frozen=True)
@@ -239,10 +242,23 @@ class Detector:
         return fit_whitener(x, max(1, int(round(self.max_order_s / dt))))
 
     def _first_alarm(self, r: np.ndarray, dt: float, warm: int, ref: int) -> int | None:
-        s = self.statistic(r, dt)
-        m = r.shape[1]
+        w = self._whitener(r, dt, warm, ref)
+        if w is None:
+            return None
+        n, m = r.shape
         c1 = 0.5 * (1.0 - 1.0 / self.ratio)
         c0 = 0.5 * m * math.log(self.ratio)
-        llr = np.where(np.isfinite(s), c1 * s - c0, 0.0)
-        llr[: warm + ref] = 0.0
-        return cusum(llr, self.threshold(1.0 / dt))
+        h = self.threshold(1.0 / dt)
+        # in chunks (with the filter's history), so an early alarm does not whiten the whole record
+        step = max(ref, int(round(1.0 / dt)))
+        g = 0.0
+        for i0 in range(warm + ref, n, step):
+            i1 = min(n, i0 + step)
+            lo = max(0, i0 - w.order)
+            z = w(r[lo:i1])[i0 - lo:]
+            s = np.sum(z * z, axis=1)
+            llr = np.where(np.isfinite(s), c1 * s - c0, 0.0)
+            a, g = cusum(llr, h, g)
+            if a is not None:
+                return i0 + a
+        return None
