@@ -52,6 +52,9 @@ from microgrip.validation import number
 
 __all__ = ["Detector", "Whitener", "correlation_length", "fit_whitener"]
 
+#: The reference grows to at most this many samples (the regression of the fit is samples x m x order).
+_LONGEST_REFERENCE = 20_000
+
 
 def correlation_length(x: np.ndarray, limit: float = 0.2, max_lag: int = 2000) -> int:
     """First lag at which the autocorrelation of every column of ``x`` (n, m) is below ``limit``."""
@@ -137,6 +140,7 @@ def fit_whitener(e: np.ndarray, max_order: int) -> Whitener:
         return Whitener(scale, np.zeros((0, m, m)), np.eye(m))
     _, p, S = best
     q = m * p
+    S = S * N / max(N - q, 1)  # the residual covariance of the fitted rows is biased low by q of N degrees of freedom
     a = solve_triangular(L[:q, :q].T, c[:q], lower=False) if q else np.zeros((0, m))
     coef = a.reshape(p, m, m)
     return Whitener(scale, coef, np.linalg.inv(np.linalg.cholesky(S)))
@@ -251,6 +255,8 @@ class Detector:
         h = self.threshold(1.0 / dt)
         # in chunks (with the filter's history), so an early alarm does not whiten the whole record
         step = max(ref, int(round(1.0 / dt)))
+        longest = max(ref, _LONGEST_REFERENCE)
+        fitted = ref
         g = 0.0
         for i0 in range(warm + ref, n, step):
             i1 = min(n, i0 + step)
@@ -261,4 +267,11 @@ class Detector:
             a, g = cusum(llr, h, g)
             if a is not None:
                 return i0 + a
+            # the reference grows (refitted each time it has doubled, up to the longest) while no
+            # change is building up: a short reference's noise level is uncertain by sqrt(2 / n)
+            # and the false-alarm rate is sensitive to it (x16 for a level 10 % low at h = 16)
+            have = i1 - warm
+            if g == 0.0 and fitted < longest and have >= 2 * fitted:
+                fitted = min(have, longest)
+                w = self._whitener(r, dt, i1 - fitted, fitted) or w
         return None
