@@ -28,10 +28,16 @@ Filtering and Change Detection*, ch. 5-6) works on any estimator's residual colu
    noise is weakest, so a factor-2 change of c or k at 40 dB raises the whitened variance 10-1000
    times and the CUSUM crosses h within a few ms.
 
-The reference is frozen (a drift of the noise level by less than ``log(ratio) / (1 - 1/ratio)``,
-x1.85 for ratio 4, does not raise the statistic on average). After an alarm the statistic and the
-reference restart, so no decision is made for ``warmup_s + reference_s`` after it.
-:func:`estimators.runner.run` re-opens the estimator's covariance at each alarm.
+The reference grows while no change is building up (the CUSUM at 0 at the end of a 1 s chunk): it
+is refitted each time the data since the warm-up have doubled, up to 20000 samples, with the
+innovation covariance corrected for the fit's degrees of freedom. A short reference's noise level
+is uncertain by ``sqrt(2 / n)`` and the false-alarm rate is sensitive to it: a level 10 % low
+multiplies the rate by ~16 at h = 16 (the CUSUM's exponent e^(theta h) has theta = 0.82 instead of
+1). A drift of the noise level by less than ``log(ratio) / (1 - 1/ratio)`` (x1.85 for ratio 4) does
+not raise the statistic on average. After an alarm the statistic and the reference restart, so no
+decision is made for ``warmup_s + reference_s`` after it.
+:func:`estimators.runner.run` re-opens the estimator's covariance at each alarm, and once more a
+smoothing window later (a smoothed regression's rows around the switch mix the two samples).
 
 Why not the previous design (a running RMS of block means, blocks of the lag where the
 autocorrelation falls below 0.2): those blocks were 1-2 samples long, while the residuals stay
@@ -220,9 +226,9 @@ class Detector:
         return np.array(out, dtype=int)
 
     def statistic(self, residual: np.ndarray, dt: float) -> np.ndarray:
-        """The whitened ``s_k = z_k^T z_k`` of one detector run from the start of ``residual``
-        (NaN up to the end of the reference and where the residuals are not finite); chi-square
-        with m degrees of freedom under constant tissue."""
+        """The whitened ``s_k = z_k^T z_k`` from the start of ``residual``, with the first reference
+        only (no growth; NaN up to the end of the reference and where the residuals are not
+        finite); chi-square with m degrees of freedom under constant tissue. For diagnosis."""
         r = np.asarray(residual, dtype=float)
         if r.ndim == 1:
             r = r[:, None]

@@ -47,8 +47,8 @@ def add_parser(sub) -> None:
     e.add_argument("--sigma-theta", help="angle noise std, rad (ekf, ukf, oe)")
     e.add_argument("--set", action="append", metavar="NAME=VALUE", help="any other estimator setting")
     e.add_argument("--detect-changes", action="store_true",
-                   help="detect tissue changes (CUSUM on the residuals, 1 false alarm per 1000 s): re-open the "
-                        "estimate at each alarm; adds a 'change' column and lists the alarm times")
+                   help="detect tissue changes (CUSUM on the prewhitened residuals, 1 false alarm per 1000 s): "
+                        "re-open the estimate at each alarm; adds a 'change' column and lists the alarm times")
     e.add_argument("--quiet", action="store_true", help="only the result lines")
     e.set_defaults(func=run)
 
