@@ -53,6 +53,7 @@ from microgrip.tissue import model_class
 from microgrip.validation import integer
 
 from .base import BatchEstimator, Context, RegressionEstimator
+from .oe import OE_STEP_LIMIT
 
 __all__ = ["Audit", "audit_regression", "REPLICAS"]
 
@@ -113,7 +114,8 @@ def audit_regression(estimator: RegressionEstimator | BatchEstimator, record: Re
     x0 = np.asarray(calibration.initial_state, float)
     try:
         clean, _ = simulate_sampled(x0, record.tau, calibration.hold, record.dt,
-                                    default_substeps(record.dt, gripper), cls.model_id, p, gripper.as_array())
+                                    default_substeps(record.dt, gripper, OE_STEP_LIMIT), cls.model_id, p,
+                                    gripper.as_array())
     except MicrogripError:
         return None
     sigma = np.asarray(calibration.sigma_theta, float)

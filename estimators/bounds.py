@@ -26,6 +26,8 @@ from microgrip.reconstruct import simulate_sampled
 from microgrip.records import Record
 from microgrip.tissue import model_class
 
+from .oe import OE_STEP_LIMIT
+
 __all__ = ["crlb_history", "N_POINTS"]
 
 #: Times at which the bound is evaluated exactly (log-spaced), interpolated in between.
@@ -76,7 +78,7 @@ def crlb_history(record: Record, gripper: GripperParams | None, calibration: Cal
     x0 = np.asarray(calibration.initial_state, float)
     nx = len(x0)
     sigma = np.maximum(np.asarray(calibration.sigma_theta, float), 1e-300)
-    _, S = simulate_sampled(x0, record.tau, calibration.hold, record.dt, default_substeps(record.dt, g),
+    _, S = simulate_sampled(x0, record.tau, calibration.hold, record.dt, default_substeps(record.dt, g, OE_STEP_LIMIT),
                            cls.model_id, p, g.as_array(), want_sens="exact")
     J = S[:, :2, :] / sigma[None, :, None]  # (n, 2, nx + n_p): columns x0, then log p
     J = np.concatenate([J[:, :, nx:], J[:, :, :nx]], axis=2)  # parameters first

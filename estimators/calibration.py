@@ -53,15 +53,20 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     if not fit:
         how["torque_hold"] = "given" if hold else "assumed zoh (not inferred)"
         return Calibration(sigma_theta=floor, hold=hold or "zoh", rate=record.rate, how=how)
+    from microgrip.integrate import default_substeps
+
     from .oe import fit_output_error
 
     candidates = (hold,) if hold else HOLDS
+    # the holds are compared at the integrator's own step (the likelihoods differ by tens to
+    # thousands); the winner is then refitted at the fit's finer default (OE_STEP_LIMIT)
+    coarse = default_substeps(record.dt, g) if len(candidates) > 1 else None
     fits = {}
     start = None
     for h in candidates:  # each hold from the same start, no fallback: a poor fit is the answer
         try:
             f = fit_output_error(record, g, model=model, hold=h, start=start, fallback=len(candidates) == 1,
-                                 max_nfev=60 if len(candidates) == 1 else 20)
+                                 max_nfev=60 if len(candidates) == 1 else 20, nsub=coarse)
         except EstimationError as exc:
             how[f"fit_{h}"] = str(exc)
             continue
@@ -69,7 +74,7 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         if start is None:
             start = f.params
     h = max(fits.values(), key=lambda f: f.loglik).hold if fits else None
-    if len(fits) > 1 and not fits[h].converged:  # the winner, to convergence (and the fallback if poor)
+    if len(fits) > 1:  # the winner, at the fine step, to convergence (and the fallback if poor)
         try:
             fits[h] = fit_output_error(record, g, model=model, hold=h, start=fits[h].params)
         except EstimationError as exc:

@@ -44,7 +44,14 @@ from microgrip.validation import choice, integer, pair
 
 from .base import BatchEstimator, BatchResult, Context, register
 
-__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start"]
+__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start", "OE_STEP_LIMIT"]
+
+#: omega_jaw h per integrator step of the fit (:func:`microgrip.integrate.default_substeps`: 2 steps
+#: per sample at 10 kHz, 10 at 2 kHz). Radau IIA's numerical damping of the lightly damped jaw modes
+#: (zeta ~ 0.01) at the integrator's own default (0.5: one step at 10 kHz) reads as missing tissue
+#: damping: on samples with c below ~1e-7 N s/m it biased c by 5-17 of its bound at 60 dB; at 0.25
+#: the bias is within 2 bounds, for twice the cost.
+OE_STEP_LIMIT = 0.25
 
 #: Bounds of each model's parameters (SI) for the fit: far outside any tissue, inside what the
 #: integrator handles (a bound that is hit means "not determined by the record").
@@ -303,7 +310,8 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         First guess of the parameters (SI); by default a regression estimate (Kelvin-Voigt), with a
         coarse grid of starts when the first fit is poor.
     nsub : int, optional
-        Integrator steps per sample (:func:`microgrip.integrate.default_substeps` by default).
+        Integrator steps per sample (:func:`microgrip.integrate.default_substeps` at
+        :data:`OE_STEP_LIMIT` by default).
     fit_initial_state : bool
         Fit the initial jaw state too (default), or take it from the first samples.
     max_nfev : int
@@ -323,7 +331,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     g = gripper if gripper is not None else GripperParams()
     cls = model_class(choice("oe: model", model, tuple(LOG_BOUNDS)))
     choice("oe: hold", hold, HOLDS)
-    nsub = default_substeps(record.dt, g) if nsub is None else integer("oe: nsub", nsub, lo=1, hi=10_000)
+    nsub = default_substeps(record.dt, g, OE_STEP_LIMIT) if nsub is None else integer("oe: nsub", nsub, lo=1, hi=10_000)
     nx = 4 + cls.n_extra
     if record.n < 4 * (len(cls.param_names) + nx):
         raise NotIdentifiableError(f"{record.source}: {record.n} samples cannot determine {len(cls.param_names)} "
