@@ -44,7 +44,8 @@ from microgrip.validation import choice, integer, pair
 
 from .base import BatchEstimator, BatchResult, Context, register
 
-__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start"]
+__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start", "hc_starts",
+           "typical_compression", "HC_EXPONENTS"]
 
 #: Bounds of each model's parameters (SI) for the fit: far outside any tissue, inside what the
 #: integrator handles (a bound that is hit means "not determined by the record").
@@ -218,16 +219,47 @@ def regression_start(record: Record, gripper: GripperParams, hold: str) -> np.nd
 
 
 def _positive_start(w, cls: type[TissueModel]) -> np.ndarray:
+    """A start strictly inside :data:`LOG_BOUNDS`: a decade in from each bound where the range allows,
+    else 5 % of the log range (Hunt-Crossley n, bounded to [1, 2.5]: clipping it to [10, 0.25] put
+    every start on n = 1)."""
     b = LOG_BOUNDS[cls.model]
     out = []
     for v, p in zip(w, cls.param_names, strict=True):
         lo, hi = b[p]
-        out.append(float(np.clip(v, lo * 10, hi / 10)) if np.isfinite(v) and v > 0 else math.sqrt(lo * hi))
+        m = min(math.log(10.0), 0.05 * math.log(hi / lo))
+        out.append(float(np.clip(v, lo * math.exp(m), hi * math.exp(-m))) if np.isfinite(v) and v > 0
+                   else math.sqrt(lo * hi))
     return np.array(out)
 
 
-def _grid_starts(cls: type[TissueModel], base: np.ndarray) -> list[np.ndarray]:
+#: Exponents of the Hunt-Crossley starts (:func:`hc_starts`): the model's range [1, 2.5].
+HC_EXPONENTS = (1.1, 1.5, 2.0, 2.4)
+
+
+def typical_compression(record: Record, gripper: GripperParams) -> float:
+    """RMS compression of the sample over the record (m; the deformation u < 0 only), at least 1 nm."""
+    from microgrip.kinematics import chain
+
+    u = chain(record.theta[:, 0], record.theta[:, 1], gripper).u
+    delta = float(np.sqrt(np.mean(np.square(np.minimum(u, 0.0)))))
+    return max(delta, 1e-9)
+
+
+def hc_starts(p: np.ndarray, delta: float, exponents=HC_EXPONENTS) -> list[np.ndarray]:
+    """Hunt-Crossley starts (k, b, n) with the force of ``p`` at the compression ``delta`` and other n.
+
+    k and b trade against n at the record's compression (delta^n k is what the data fix first), so a
+    start with a wrong n and the same k is far off in force; matching ``k delta^n`` and
+    ``b delta^n`` keeps every start's force, and so its residuals, close to ``p``'s.
+    """
+    k, b, n = (float(v) for v in p)
+    return [np.array([k * delta ** (n - m), b * delta ** (n - m), m]) for m in exponents if abs(m - n) > 0.05]
+
+
+def _grid_starts(cls: type[TissueModel], base: np.ndarray, delta: float = 1e-6) -> list[np.ndarray]:
     """A coarse grid of starts over the plausible tissue range (used when the first fit is poor)."""
+    if cls.model == "hunt-crossley":
+        return hc_starts(base, delta)
     if cls.model != "kelvin-voigt":
         return [base * f for f in (0.1, 10.0)]
     return [np.array([c, k]) for c in np.geomspace(1e-11, 1e-2, 6) for k in np.geomspace(1e-6, 1e-1, 6)]
@@ -365,7 +397,8 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
 
     if fallback and poor(sol):
         best = sol
-        for cand in _grid_starts(cls, start):
+        delta = typical_compression(record, g) if cls.model == "hunt-crossley" else 1e-6
+        for cand in _grid_starts(cls, start, delta):
             p2, s2 = solve(sigma, pack(cand, x0_guess, probe), max(8, max_nfev // 4))
             nfev += s2.nfev if s2 is not None else 0
             if s2 is not None and (best is None or s2.cost < best.cost):

@@ -34,12 +34,11 @@ import numpy as np
 import pandas as pd
 
 from microgrip.errors import EstimationError, SettingError
-from microgrip.kinematics import chain
 from microgrip.params import GripperParams
 from microgrip.records import Record
 from microgrip.tissue import MODELS, model_class
 
-from .oe import LOG_BOUNDS, OEFit, fit_output_error
+from .oe import LOG_BOUNDS, OEFit, fit_output_error, typical_compression
 
 __all__ = ["select_model", "Selection", "MODEL_NAMES", "COLUMNS"]
 
@@ -63,10 +62,7 @@ class Selection:
         return str(self.table.model.iloc[0])
 
 
-def _typical_compression(record: Record, gripper: GripperParams) -> float:
-    u = chain(record.theta[:, 0], record.theta[:, 1], gripper).u
-    delta = float(np.sqrt(np.mean(np.square(np.minimum(u, 0.0)))))
-    return max(delta, 1e-9)
+_typical_compression = typical_compression  # the name it had here
 
 
 def _start(model: str, kv: OEFit | None, record: Record, gripper: GripperParams):
