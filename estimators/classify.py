@@ -52,6 +52,10 @@ DECIDE = 0.9
 MODEL_MARGIN = 20.0
 #: Probability content of a class's region (outside it for every class: 'unknown').
 OUTSIDE = 0.999
+#: Most simulations of one output-error fit at a checkpoint.
+FIT_BUDGET = 30
+#: Times a fit that spent its budget unconverged is continued (:func:`_fit`).
+CONTINUE = 2
 
 
 def checkpoints(record: Record, first: float = 0.05, n: int = 8) -> np.ndarray:
@@ -113,6 +117,37 @@ def _model_terms(fit: OEFit) -> tuple[float, np.ndarray, np.ndarray, float]:
     return base, np.log(p), C, bic
 
 
+def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, fallback: bool) -> OEFit | None:
+    """The highest-likelihood output-error fit of ``model`` from ``starts`` (None if none could be fitted).
+
+    The maximum-likelihood estimate is the best of the local optima found: Hunt-Crossley's k, b and
+    n trade against each other at the record's compression, and a single start can end in the wrong
+    valley of n. A fit that spent its budget (:data:`FIT_BUDGET`) before meeting its tolerance is
+    continued from where it stopped, up to :data:`CONTINUE` times, instead of being scored half-way.
+    """
+    best = None
+    for j, st in enumerate(starts):
+        try:
+            f = fit_output_error(window, g, model=model, hold=hold, start=st, fallback=fallback and j == 0,
+                                 max_nfev=FIT_BUDGET)
+        except (NotIdentifiableError, EstimationError):
+            continue
+        if best is None or f.loglik > best.loglik:
+            best = f
+    for _ in range(CONTINUE):
+        if best is None or best.converged:
+            break
+        try:
+            f = fit_output_error(window, g, model=model, hold=hold, start=best.params, fallback=False,
+                                 max_nfev=FIT_BUDGET)
+        except (NotIdentifiableError, EstimationError):
+            break
+        if f.loglik < best.loglik:
+            break
+        best = f
+    return best
+
+
 def classify(record: Record, library: Library, gripper: GripperParams | None = None, *, hold: str = "zoh",
              at: np.ndarray | None = None, start: int = 0) -> Recognition:
     """Posterior over the library's classes at checkpoints of ``record`` (module docstring).
@@ -145,10 +180,12 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
         terms, kv, fits = {}, None, {}
         all_fits.append(fits)
         for m in models:
-            try:
-                f = fit_output_error(window, g, model=m, hold=hold, start=prev.get(m, _start(m, kv, window, g)),
-                                     fallback=m not in prev, max_nfev=30)
-            except (NotIdentifiableError, EstimationError):
+            if m in prev:
+                starts = [prev[m]]
+            else:  # first fit of m: from the Kelvin-Voigt match, and from every class of m's prior mean
+                starts = [_start(m, kv, window, g), *(c.tissue.as_array() for c in library.classes if c.model == m)]
+            f = _fit(window, g, m, hold, starts, fallback=m not in prev)
+            if f is None:
                 continue
             if m == "kelvin-voigt":
                 kv = f
