@@ -38,6 +38,13 @@ Delay: first alarm at or after the switch minus the switch time (missed when non
 rest of the record). False alarms: alarms before the switch (after the detector's warm-up, which
 it needs anyway), per 100 s of constant tissue.
 
+Measured (seed 0, ``--records 80 --switches 0``, stopped after the first 24 records: 12 open,
+12 closed loop): misclassified with the full models 0/24, model selection 24/24, ~30 s of
+classification per record. Before the Hunt-Crossley start fix (``estimators.oe._positive_start``
+put every start on n = 1) the same seed gave 2/19 misclassified (both ``fat``, ``unknown``) and
+18/19 selection. The Kelvin-Voigt-only column needs >= 3 other records per class and loop
+(leave-one-out), i.e. >= 32 records, to mean anything.
+
 Outputs (``--out``, via :func:`microgrip.records.write_all`): ``runs.csv`` (one row per
 classification record), ``changes.csv`` (one row per switch record and method) and
 ``summary.csv``. Usage::
