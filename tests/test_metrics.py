@@ -209,7 +209,11 @@ def _runs():
                              "k_settle_1pct_s": 0.2, "c_rmse_rel": c_err, "k_rmse_rel": 0.001,
                              "c_bias_rel": 0.0, "k_bias_rel": 0.0, "c_efficiency": 1.0, "k_efficiency": 1.0,
                              "crlb_c_rel": 0.01 if ident_c else 0.5, "crlb_k_rel": 0.001, "nees": math.nan,
-                             "identifiable_c": ident_c, "identifiable_k": True, "us_per_update": 1.0})
+                             "identifiable_c": ident_c, "identifiable_k": True, "us_per_update": 1.0,
+                             "c_hat": 1.0 - c_err * jitter, "k_hat": 1.0 + 0.001 * jitter,
+                             "c_covered": {"good": 1.0, "bad": 0.0}.get(est, math.nan), "k_covered": 1.0,
+                             "c_oe_efficiency": 100 * c_err * jitter, "k_oe_efficiency": 0.1 * jitter,
+                             "error": "DivergedError: gone" if (est == "bad" and seed == 3) else ""})
     return pd.DataFrame(rows)
 
 
@@ -224,6 +228,11 @@ def test_summarise_median_iqr_and_hidden_parameters():
     assert not good2["identifiable_c"]
     assert math.isnan(good2["c_abs_rel_err_median"]) and math.isnan(good2["c_efficiency_median"])
     assert good2["k_abs_rel_err_median"] == pytest.approx(0.00125)  # k still reported
+    # coverage over the seeds, and the failed / diverged runs of each cell
+    bad1 = s[(s.estimator == "bad") & (s["sample"] == "s1")].iloc[0]
+    assert good1["c_coverage"] == 1.0 and bad1["c_coverage"] == 0.0 and math.isnan(good2["c_coverage"])
+    assert (good1["failures"], good1["diverged"], bad1["failures"], bad1["diverged"]) == (0, 0, 1, 1)
+    assert good1["c_oe_efficiency_median"] == pytest.approx(1.25)
     md = m.summary_markdown(s)
     assert "## Overview" in md and "| angles-only | good | 40 |" in md
 
