@@ -66,10 +66,10 @@ def _record(data: pd.DataFrame):
 
 
 def _calibration(data: pd.DataFrame, believed: GripperParams, hold: str, noisy: bool):
-    """The calibration every estimator of one data set shares. Noisy angles-only data get the
-    output-error fit, as ``microgrip estimate`` does: the record's bound (``<p>_crlb``, the
-    harness's ``<p>_oe_efficiency``), the regression audit, the filters' start; noise-free or
-    exact-state data only the noise floor and the known hold (the paper's setting)."""
+    """The calibration every estimator of one data set shares. Noisy angles-only data of one tissue
+    get the output-error fit, as ``microgrip estimate`` does: the record's bound (``<p>_crlb``, the
+    harness's ``<p>_oe_efficiency``), the regression audit, the filters' start; noise-free,
+    exact-state or tissue-switch data only the noise floor and the known hold (the paper's setting)."""
     from estimators.calibration import calibrate
 
     rec = _record(data)
@@ -231,7 +231,10 @@ def run_job(job: Job, done: frozenset[str] = frozenset()) -> list[tuple[str, dic
                     continue
                 if p.spec.decimate not in cache:
                     data = _decimated(base, p.spec.decimate)
-                    cache[p.spec.decimate] = (data, {}, _calibration(data, believed, hold, angle_sigma is not None))
+                    # a tissue switch has no single-tissue fit (and the fit's fallback starts would be
+                    # spent on it): the paper's setting there
+                    fit = angle_sigma is not None and job.trajectory.switch is None
+                    cache[p.spec.decimate] = (data, {}, _calibration(data, believed, hold, fit))
                 data, regs, cal = cache[p.spec.decimate]
                 row, hist = _one_run(p, g, data, truth, believed, diff, regs, angle_sigma, cal)
                 row["grip"] = grip

@@ -37,6 +37,7 @@ import pandas as pd
 import scipy.stats
 
 from microgrip.errors import EstimationError, NotIdentifiableError
+from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
 from microgrip.records import Record
 
@@ -125,11 +126,14 @@ def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, 
     valley of n. A fit that spent its budget (:data:`FIT_BUDGET`) before meeting its tolerance is
     continued from where it stopped, up to :data:`CONTINUE` times, instead of being scored half-way.
     """
+    # the integrator's own step (not the output-error estimator's finer OE_STEP_LIMIT): the classes are
+    # told apart by likelihood differences far above its numerical damping, at half the cost
+    nsub = default_substeps(window.dt, g)
     best = None
     for j, st in enumerate(starts):
         try:
             f = fit_output_error(window, g, model=model, hold=hold, start=st, fallback=fallback and j == 0,
-                                 max_nfev=FIT_BUDGET)
+                                 max_nfev=FIT_BUDGET, nsub=nsub)
         except (NotIdentifiableError, EstimationError):
             continue
         if best is None or f.loglik > best.loglik:
@@ -139,7 +143,7 @@ def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, 
             break
         try:
             f = fit_output_error(window, g, model=model, hold=hold, start=best.params, fallback=False,
-                                 max_nfev=FIT_BUDGET)
+                                 max_nfev=FIT_BUDGET, nsub=nsub)
         except (NotIdentifiableError, EstimationError):
             break
         if f.loglik < best.loglik:

@@ -53,6 +53,9 @@ __all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression
 #: damping: on samples with c below ~1e-7 N s/m it biased c by 5-17 of its bound at 60 dB; at 0.25
 #: the bias is within 2 bounds, for twice the cost.
 OE_STEP_LIMIT = 0.25
+#: A fit whose residual RMS is below this fraction of the angles' RMS is at the integrator's own
+#: accuracy (noise-free records): no fallback starts.
+NOISE_FREE_FIT = 1e-5
 
 #: Bounds of each model's parameters (SI) for the fit: far outside any tissue, inside what the
 #: integrator handles (a bound that is hit means "not determined by the record").
@@ -397,11 +400,18 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     prob, sol = solve(sigma, pack(start, x0_guess, probe), max_nfev)
     nfev = sol.nfev if sol is not None else 0
 
+    signal = _scale_floor(record.theta)
+
     def poor(s):
         if s is None:
             return True
         chi2 = 2.0 * s.cost / s.fun.size  # ~1 when the fit reaches the noise
-        return (not np.isfinite(chi2)) or (refine and chi2 > 4.0)
+        if not np.isfinite(chi2):
+            return True
+        # on noise-free angles the floor is ~0, and a fit at the integrator's own accuracy (~1e-6 of
+        # the signal) is as good as it gets: not a reason for the grid of starts
+        rms = float(np.sqrt(np.mean((s.fun.reshape(-1, 2) * np.asarray(sigma)) ** 2)))
+        return refine and chi2 > 4.0 and rms > NOISE_FREE_FIT * signal
 
     if fallback and poor(sol):
         best = sol
