@@ -88,9 +88,9 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         parametric-bootstrap audit (:mod:`estimators.audit`) on replicas of the record made from
         the calibration's output-error fit, add ``<p>_bias`` (the estimator's systematic error on
         such data, SI) and make ``<p>_std`` its root mean square error
-        ``sqrt(max(std, spread)^2 + bias^2)`` (the spread alone where std is not finite), so that the
-        errors-in-variables bias no covariance formula sees. Skipped (``attrs['audit']`` says why)
-        with change detection, measured derivatives, or no fit.
+        ``sqrt(max(std, spread)^2 + bias^2)`` (the spread alone where std is not finite), so that its
+        error bar includes the errors-in-variables bias no covariance formula sees. Skipped
+        (``attrs['audit']`` says why) with change detection, measured derivatives, or no fit.
 
     Returns
     -------
