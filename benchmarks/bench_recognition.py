@@ -243,7 +243,8 @@ def summarise(runs: pd.DataFrame, changes: pd.DataFrame) -> pd.DataFrame:
                      "undecided": float(np.mean(r.label == "undecided")),
                      "selection_accuracy": float(np.mean(r.selection_ok.astype(bool))),
                      "failures": int(len(runs[runs.loop == loop]) - n) if loop != "all" else int(len(runs) - n)})
-    for method, c in changes.groupby("method", sort=False):
+    # (no switch records with --switches 0: an empty table without columns)
+    for method, c in (changes.groupby("method", sort=False) if len(changes) else ()):
         rows.append({"what": "change", "loop": "closed", "method": method, "n": len(c),
                      "detected": float(c.detected.mean()),
                      "median_delay_ms": float(np.nanmedian(c.delay_s) * 1e3) if c.detected.any() else math.nan,
