@@ -44,7 +44,6 @@ import numpy as np
 
 from microgrip.calibrate import Calibration
 from microgrip.errors import MicrogripError
-from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
 from microgrip.reconstruct import simulate_sampled
 from microgrip.records import Record
@@ -53,7 +52,7 @@ from microgrip.tissue import model_class
 from microgrip.validation import integer
 
 from .base import BatchEstimator, Context, RegressionEstimator
-from .oe import OE_STEP_LIMIT
+from .oe import oe_substeps
 
 __all__ = ["Audit", "audit_regression", "REPLICAS"]
 
@@ -114,7 +113,7 @@ def audit_regression(estimator: RegressionEstimator | BatchEstimator, record: Re
     x0 = np.asarray(calibration.initial_state, float)
     try:
         clean, _ = simulate_sampled(x0, record.tau, calibration.hold, record.dt,
-                                    default_substeps(record.dt, gripper, OE_STEP_LIMIT), cls.model_id, p,
+                                    oe_substeps(record.dt, gripper), cls.model_id, p,
                                     gripper.as_array())
     except MicrogripError:
         return None

@@ -20,13 +20,12 @@ from __future__ import annotations
 import numpy as np
 
 from microgrip.calibrate import Calibration
-from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
 from microgrip.reconstruct import simulate_sampled
 from microgrip.records import Record
 from microgrip.tissue import model_class
 
-from .oe import OE_STEP_LIMIT
+from .oe import oe_substeps
 
 __all__ = ["crlb_history", "N_POINTS"]
 
@@ -78,7 +77,7 @@ def crlb_history(record: Record, gripper: GripperParams | None, calibration: Cal
     x0 = np.asarray(calibration.initial_state, float)
     nx = len(x0)
     sigma = np.maximum(np.asarray(calibration.sigma_theta, float), 1e-300)
-    _, S = simulate_sampled(x0, record.tau, calibration.hold, record.dt, default_substeps(record.dt, g, OE_STEP_LIMIT),
+    _, S = simulate_sampled(x0, record.tau, calibration.hold, record.dt, oe_substeps(record.dt, g),
                            cls.model_id, p, g.as_array(), want_sens="exact")
     J = S[:, :2, :] / sigma[None, :, None]  # (n, 2, nx + n_p): columns x0, then log p
     J = np.concatenate([J[:, :, nx:], J[:, :, :nx]], axis=2)  # parameters first

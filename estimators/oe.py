@@ -44,7 +44,7 @@ from microgrip.validation import choice, integer, pair
 
 from .base import BatchEstimator, BatchResult, Context, register
 
-__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start", "hc_starts",
+__all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start", "hc_starts", "oe_substeps",
            "typical_compression", "HC_EXPONENTS", "OE_STEP_LIMIT"]
 
 #: omega_jaw h per integrator step of the fit (:func:`microgrip.integrate.default_substeps`: 2 steps
@@ -56,6 +56,11 @@ OE_STEP_LIMIT = 0.25
 #: A fit whose residual RMS is below this fraction of the angles' RMS is at the integrator's own
 #: accuracy (noise-free records): no fallback starts.
 NOISE_FREE_FIT = 1e-5
+
+
+def oe_substeps(dt: float, gripper: GripperParams) -> int:
+    """Integrator steps per sample interval ``dt`` (s) of the fit, the bound and the audit's replicas."""
+    return default_substeps(dt, gripper, OE_STEP_LIMIT)
 
 #: Bounds of each model's parameters (SI) for the fit: far outside any tissue, inside what the
 #: integrator handles (a bound that is hit means "not determined by the record").
@@ -366,7 +371,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     g = gripper if gripper is not None else GripperParams()
     cls = model_class(choice("oe: model", model, tuple(LOG_BOUNDS)))
     choice("oe: hold", hold, HOLDS)
-    nsub = default_substeps(record.dt, g, OE_STEP_LIMIT) if nsub is None else integer("oe: nsub", nsub, lo=1, hi=10_000)
+    nsub = oe_substeps(record.dt, g) if nsub is None else integer("oe: nsub", nsub, lo=1, hi=10_000)
     nx = 4 + cls.n_extra
     if record.n < 4 * (len(cls.param_names) + nx):
         raise NotIdentifiableError(f"{record.source}: {record.n} samples cannot determine {len(cls.param_names)} "
