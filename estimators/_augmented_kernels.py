@@ -465,19 +465,27 @@ def _check(x, P, nx, lo, hi, ang_max, check_pd, wk):
 
 
 @_kernel
-def _sample(kind, x, P, t, z, tau, i, hold_id, nsub, model_id, gp, sc, qa, qw, gi, gate, lo, hi, ang_max, trust,
-            wm, wc, spread, wk):
+def _sample(kind, x, P, t, z, tau, i, hold_id, tpoly, tbase, nsub, model_id, gp, sc, qa, qw, gi, gate, lo, hi,
+            ang_max, trust, wm, wc, spread, wk):
     """Absorb sample ``i`` of (t, z, tau): predict from sample i - 1 (unless i == 0), then update.
 
     ``z`` (., 2) are the scaled angles theta / sc[:2]; ``tau`` (., 2) the torques (N m), held
-    between samples by ``hold_id`` (microgrip.integrate.torque_poly_fill). Returns a status.
+    between samples by ``hold_id`` (microgrip.integrate.torque_poly_fill), except on the intervals
+    that ``tpoly`` (M, 4, 2) covers: interval [i - 1, i] is its row ``tbase + i - 1`` when that is
+    in 0..M-1 (a record's band-limited torque, microgrip.reconstruct.SmoothTorque). Returns a status.
     """
     nx = sc.shape[0]
     if i > 0:
         h = t[i] - t[i - 1]
-        r1 = (t[i - 1] - t[i - 2]) / h if i >= 2 else 1.0
-        r2 = (t[i - 2] - t[i - 3]) / h if i >= 3 else 1.0
-        _I.torque_poly_fill(hold_id, tau, i - 1, r1, r2, wk.tp)
+        row = tbase + i - 1
+        if 0 <= row < tpoly.shape[0]:
+            for a in range(4):
+                wk.tp[a, 0] = tpoly[row, a, 0]
+                wk.tp[a, 1] = tpoly[row, a, 1]
+        else:
+            r1 = (t[i - 1] - t[i - 2]) / h if i >= 2 else 1.0
+            r2 = (t[i - 2] - t[i - 3]) / h if i >= 3 else 1.0
+            _I.torque_poly_fill(hold_id, tau, i - 1, r1, r2, wk.tp)
         if kind == EKF:
             st = _predict_ekf(x, P, wk.tp, h, nsub, model_id, gp, sc, wk)
         else:
@@ -515,18 +523,19 @@ def _readout(x, P, nx, sc, wk, W, C, E, SS, row):
 
 
 @_kernel
-def filter_loop(kind, x, P, t, z, tau, i0, i1, row0, hold_id, nsub, model_id, gp, sc, qa, qw, gi, gate, lo, hi,
-                ang_max, trust, wm, wc, spread, wk, W, C, E, SS, fail):
+def filter_loop(kind, x, P, t, z, tau, i0, i1, row0, hold_id, tpoly, tbase, nsub, model_id, gp, sc, qa, qw, gi,
+                gate, lo, hi, ang_max, trust, wm, wc, spread, wk, W, C, E, SS, fail):
     """Absorb samples i0..i1-1 of (t, z, tau) into (x, P) in place; read-outs of sample i into row
-    i - row0 of W (., np), C (., np, np), E (., 2), SS (., 2, 2).
+    i - row0 of W (., np), C (., np, np), E (., 2), SS (., 2, 2). ``tpoly``, ``tbase``: the torque
+    cubics of the intervals they cover (see ``_sample``; an empty (0, 4, 2) array for none).
 
     Returns a status; on failure ``fail[0]`` is the failing sample's index, and (x, P) are as the
     failing sample left them (the caller keeps a copy if it needs the state before).
     """
     nx = sc.shape[0]
     for i in range(i0, i1):
-        st = _sample(kind, x, P, t, z, tau, i, hold_id, nsub, model_id, gp, sc, qa, qw, gi, gate, lo, hi, ang_max,
-                     trust, wm, wc, spread, wk)
+        st = _sample(kind, x, P, t, z, tau, i, hold_id, tpoly, tbase, nsub, model_id, gp, sc, qa, qw, gi, gate, lo,
+                     hi, ang_max, trust, wm, wc, spread, wk)
         if st != ST_OK:
             fail[0] = i
             return st

@@ -19,7 +19,9 @@ omega_i the jaw's natural frequency: the measurement noise is the identity, the 
 O(1)) and on log p (positive by construction; one prior std covers decades).
 
 Defaults come from the record (no tuning): ``sigma_theta``, ``hold`` from the run's
-:class:`~microgrip.calibrate.Calibration`, ``substeps`` from :func:`microgrip.integrate.default_substeps`,
+:class:`~microgrip.calibrate.Calibration`, ``substeps`` from :func:`estimators.oe.oe_substeps`
+(the output-error fit's step), the torque between samples from the record's band-limited
+reconstruction in an offline run (``Context.smooth_torque``, :mod:`microgrip.reconstruct`),
 and the initial estimate from the calibration's first estimate (``initial``, ``initial_cov``,
 ``initial_state``: the output-error fit of the record that :func:`estimators.calibration.calibrate`
 makes), its covariance inflated ``prior_inflation`` times; a calibration without one (the noise
@@ -48,7 +50,7 @@ import numpy as np
 
 from microgrip.calibrate import HOLDS
 from microgrip.errors import DivergedError, EstimationError, InputError, SettingError
-from microgrip.integrate import HOLD_IDS, default_scale, default_substeps, simulate_record, torque_poly
+from microgrip.integrate import HOLD_IDS, default_scale, simulate_record, torque_poly
 from microgrip.layout import N_JAW
 from microgrip.params import GripperParams
 from microgrip.reconstruct import causal_cubic_error
@@ -58,6 +60,7 @@ from microgrip.validation import choice, integer, number, pair, show
 
 from . import _augmented_kernels as _K
 from .base import Context, StateEstimator, register
+from .oe import oe_substeps
 
 __all__ = ["AugmentedEKF", "AugmentedUKF", "Innovations", "radau_step", "DIVERGENCE_BOX", "LOG_STD_MAX"]
 
@@ -177,6 +180,7 @@ class _Run:
         self.lo = np.log([box[p][0] for p in cls.param_names])
         self.hi = np.log([box[p][1] for p in cls.param_names])
         self.n_window = n_window
+        self.smooth = None               # the record's band-limited torque cubics (offline runs)
         # state
         self.started = False
         self.x = None
@@ -212,11 +216,14 @@ class _Run:
         """Unless given: process noise of TORQUE_REL times the torques' RMS (both jaws), or with the
         causal cubic hold, what it gets wrong about a smooth torque if more
         (:func:`microgrip.reconstruct.causal_cubic_error`: ~2e-3 of the torque at 2 kHz, where
-        without it the filters' c was 4-15 of its sigma off)."""
+        without it the filters' c was 4-15 of its sigma off); with the record's band-limited
+        torque (``smooth``, offline) the cubics' misfit to it instead (~1e-5 of the torque)."""
         if self.qa is None:
             rms = float(np.sqrt(np.mean(np.square(tau)))) if tau.size else 0.0
             tn = np.full(2, max(TORQUE_REL * rms, 1e-30))
-            if self.hold == "cubic":
+            if self.smooth is not None:
+                tn = np.maximum(tn, self.smooth.error)
+            elif self.hold == "cubic":
                 tn = np.maximum(tn, causal_cubic_error(tau))
             self.qa = (tn / np.array([self.gripper.I2, self.gripper.I4])) ** 2
 
@@ -225,6 +232,10 @@ class _Run:
         self.P = np.array(P0, float)
         self.work = _K.make_work(self.nx, self.np)
         self.started = True
+
+
+#: No torque cubics (an online run): every interval's torque is the hold's.
+_NO_CUBICS = np.zeros((0, 4, 2))
 
 
 def _diverged(name: str, run: _Run, status: int, t: float, x: np.ndarray) -> DivergedError:
@@ -255,8 +266,11 @@ _COMMON_DOC = """
         Torque between samples (as the output-error fit's, :func:`microgrip.integrate.torque_poly`).
         Default: the calibration's.
     substeps : int, optional
-        Radau steps per sample interval. Default :func:`microgrip.integrate.default_substeps`
-        (1 at 10 kHz, 5 at 2 kHz).
+        Radau steps per sample interval. Default the output-error fit's,
+        :func:`estimators.oe.oe_substeps` (2 at 10 kHz, 10 at 2 kHz): at the integrator's
+        coarser default (1, 5) Radau IIA's numerical damping of the lightly damped jaw modes
+        reads as missing tissue damping, and on samples with c near 1e-9 N s/m the filters' c
+        was 1-2 of its sigma low at 60 dB.
     w0 : tuple of float, optional
         Prior median of the tissue parameters (SI, in ``param_names`` order). Given, the filter
         starts from it at the first sample (jaws at rest at the first angles); by default it starts
@@ -363,7 +377,7 @@ class _Augmented(StateEstimator):
         if hold is None:
             hold = context.need_calibration(owner, "hold").hold
         g = context.gripper
-        nsub = s["substeps"] if s["substeps"] is not None else default_substeps(context.dt, g)
+        nsub = s["substeps"] if s["substeps"] is not None else oe_substeps(context.dt, g)
         qa = None
         if s["torque_noise"] is not None:
             tn = np.broadcast_to(np.asarray(s["torque_noise"], float), (2,))
@@ -375,6 +389,8 @@ class _Augmented(StateEstimator):
         gate = math.inf if s["outlier_gate"] is None else float(s["outlier_gate"])
         run = _Run(self._kind, s["model"], g, float(context.dt), sigma, hold, nsub, qa, np.array(qw, float), gate,
                    self._trust(), self._weights(nx + n_p), n_window)
+        if hold == "cubic" and context.smooth_torque is not None and context.smooth_torque.n > 1:
+            run.smooth = context.smooth_torque
         broad_w = np.array(s["w0"] if s["w0"] is not None else BROAD_W0[s["model"]], float)
         broad_std = np.broadcast_to(np.asarray(s["log_std0"] if s["log_std0"] is not None else LOG_STD_MAX, float),
                                     (n_p,))
@@ -659,8 +675,10 @@ class _Augmented(StateEstimator):
         SS = np.empty((m, 2, 2))
         fail = np.zeros(1, dtype=np.int64)
         x, P = run.x.copy(), run.P.copy()
+        tpoly, tbase = self._torque_cubics(run, t, len(run.hist_t))
         # sample indices: the history's count as 0.. only while the record's start is in it
-        st = _K.filter_loop(run.kind, x, P, tt, z, ta, h, h + n, h + emit_from, run.hold_id, run.nsub, run.model_id,
+        st = _K.filter_loop(run.kind, x, P, tt, z, ta, h, h + n, h + emit_from, run.hold_id, tpoly, tbase, run.nsub,
+                            run.model_id,
                             run.gp, run.sc, run.qa, run.qw, run.gi, run.gate, run.lo, run.hi, run.ang_max, run.trust,
                             run.wm, run.wc, run.spread, run.work, W, C, E, SS, fail)
         if st != _K.ST_OK:
@@ -674,6 +692,19 @@ class _Augmented(StateEstimator):
         if m:
             run.last = (W[-1].copy(), C[-1].copy(), E[-1].copy(), SS[-1].copy())
         return W, C, E, SS
+
+    def _torque_cubics(self, run: _Run, t: np.ndarray, h: int) -> tuple[np.ndarray, int]:
+        """The record's torque cubics and the offset of the call's first (history) sample in them;
+        none when the filter runs online or the samples are not the record's."""
+        sm = run.smooth
+        if sm is None or len(t) == 0:
+            return _NO_CUBICS, 0
+        k = run.k  # absolute index of t[0] in the record
+        if abs(float(t[0]) - (sm.t0 + k * sm.dt)) > 1e-6 * sm.dt:
+            raise SettingError(f"{type(self).__name__}: sample t = {float(t[0])!r} s is not the record's sample {k} "
+                               f"(t = {sm.t0 + k * sm.dt!r} s) that Context.smooth_torque was built from: give the "
+                               "filter that record, or a Context without smooth_torque")
+        return sm.cubics, k - h
 
     def update(self, t, theta, tau) -> None:
         run = self._need_state()

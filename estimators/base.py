@@ -39,13 +39,14 @@ import math
 import types
 import typing
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, ClassVar, Literal, NamedTuple, TypeVar, Union
 
 import numpy as np
 
 from microgrip.errors import SettingError
 from microgrip.params import GripperParams
+from microgrip.reconstruct import SmoothTorque
 from microgrip.validation import number, show
 
 if TYPE_CHECKING:
@@ -86,12 +87,18 @@ class Context:
     calibration : Calibration, optional
         What was inferred from the record (angle noise, torque hold, a first estimate); the
         source of every setting left at ``None``.
+    smooth_torque : microgrip.reconstruct.SmoothTorque, optional
+        The record's band-limited torque between its samples, for an offline run that has the
+        whole record (:func:`estimators.runner.run` gives it): state estimators with the
+        ``cubic`` hold use it in place of the causal cubic for the samples it covers. ``None``
+        online (a filter fed sample by sample cannot look ahead).
     """
 
     gripper: GripperParams
     dt: float
     theta0: tuple[float, float] = (0.0, 0.0)
     calibration: Calibration | None = None
+    smooth_torque: SmoothTorque | None = field(default=None, compare=False, repr=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.gripper, GripperParams):
@@ -101,6 +108,13 @@ class Context:
         if len(th) != 2:
             raise SettingError(f"Context.theta0 must be (theta2, theta4) in rad, got {show(self.theta0)}")
         object.__setattr__(self, "theta0", th)
+        if self.smooth_torque is not None:
+            if not isinstance(self.smooth_torque, SmoothTorque):
+                raise SettingError(f"Context.smooth_torque must be a microgrip.reconstruct.SmoothTorque or None, "
+                                   f"got {show(self.smooth_torque)}")
+            if abs(self.smooth_torque.dt - self.dt) > 1e-9 * self.dt:
+                raise SettingError(f"Context.smooth_torque's step ({self.smooth_torque.dt:g} s) is not the "
+                                   f"context's dt ({self.dt:g} s): build it from the same record")
 
     def need_calibration(self, owner: str, setting: str):
         """The calibration, or a SettingError saying that ``setting`` must be given."""

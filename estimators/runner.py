@@ -16,6 +16,7 @@ import pandas as pd
 from microgrip.calibrate import Calibration
 from microgrip.errors import SettingError
 from microgrip.params import GripperParams
+from microgrip.reconstruct import SmoothTorque
 from microgrip.records import Record
 from microgrip.regressors import Differentiator, build_regression
 from microgrip.validation import show
@@ -114,8 +115,11 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         from .calibration import calibrate
 
         calibration = calibrate(record, g)
+    # offline, a state estimator may use the record's band-limited torque between samples (the
+    # causal cubic an online filter has is 2e-3 of the torque off at 2 kHz: microgrip.reconstruct)
+    smooth = SmoothTorque.from_record(record.t, record.tau) if isinstance(estimator, StateEstimator) else None
     context = Context(gripper=g, dt=record.dt, theta0=(float(record.theta[0, 0]), float(record.theta[0, 1])),
-                      calibration=calibration)
+                      calibration=calibration, smooth_torque=smooth)
     attrs = {"estimator": estimator.name or type(estimator).__name__, "settings": repr(estimator.settings),
              "kind": estimator.kind, "calibration": calibration.to_dict()}
     estimator.reset(context)

@@ -21,13 +21,15 @@ is ``nsub``); the returned arrays are those at the record's samples.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 from scipy.interpolate import CubicSpline
 from scipy.signal import resample_poly
 
 from .integrate import simulate_record
 
-__all__ = ["smooth_torque", "simulate_sampled", "causal_cubic_error"]
+__all__ = ["smooth_torque", "simulate_sampled", "causal_cubic_error", "SmoothTorque"]
 
 #: Input samples at either end where the spline replaces the FIR reconstruction (the FIR's half
 #: length is 10 input samples).
@@ -103,3 +105,63 @@ def simulate_sampled(x0, tau, hold: str, h: float, nsub: int, model_id: int, p, 
     fine = smooth_torque(tau, nsub)
     states, sens = simulate_record(x0, fine, hold, h / nsub, 1, model_id, p, gp, sc, want_sens)
     return states[::nsub].copy(), (None if sens is None else sens[::nsub].copy())
+
+
+#: Fine points per interval of the cubic fits of :class:`SmoothTorque`.
+CUBIC_FIT_POINTS = 16
+
+
+def _cubic_projector(m: int) -> np.ndarray:
+    """(4, m + 1) weighted least squares onto 1, s, s^2, s^3 of values at s = j / m (trapezoid
+    weights: the L2 projection on [0, 1], which keeps the interval mean)."""
+    s = np.arange(m + 1) / m
+    w = np.full(m + 1, 1.0 / m)
+    w[[0, -1]] = 0.5 / m
+    V = np.vander(s, 4, increasing=True)
+    return np.linalg.solve(V.T @ (w[:, None] * V), V.T * w)
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothTorque:
+    """A record's torques between its samples, band-limited, as one cubic per interval.
+
+    What an *offline* run of an online filter may know: the whole record is there, so the torque
+    over [t_n, t_n+1] need not be the causal cubic the integrator's ``cubic`` hold builds from
+    tau[n-2..n+1] (2e-3 of the torque off at 2 kHz on a 200 Hz multisine, which biased the
+    augmented filters' c by ~10 of their sigma) but the L2 projection on cubics of the
+    band-limited reconstruction (:func:`smooth_torque` on :data:`CUBIC_FIT_POINTS` points per
+    interval): 5e-5 of the torque there.
+
+    Build it with :meth:`from_record`. Rows are intervals: ``cubics[n, i, j]`` is the coefficient
+    of s^i of joint j's torque (N m) on [t_n, t_n+1], s the interval fraction, as
+    :func:`microgrip.integrate.torque_poly_fill` writes it.
+    """
+
+    t0: float                     #: time of the first sample, s
+    dt: float                     #: sample period, s
+    cubics: np.ndarray = field(repr=False)   #: (N - 1, 4, 2) coefficients, N m
+    error: np.ndarray = field(repr=False)    #: (2,) RMS of the cubics' misfit to the reconstruction, N m
+
+    @classmethod
+    def from_record(cls, t: np.ndarray, tau: np.ndarray) -> SmoothTorque:
+        """From a uniformly sampled record's times (N,) s and torques (N, 2) N m."""
+        t = np.asarray(t, float)
+        tau = np.asarray(tau, float)
+        n = tau.shape[0]
+        m = CUBIC_FIT_POINTS
+        if n < 2:
+            return cls(float(t[0]) if n else 0.0, 1.0, np.zeros((0, 4, 2)), np.zeros(2))
+        fine = smooth_torque(tau, m)
+        # windows of m + 1 fine values per interval, sharing their ends
+        idx = np.arange(n - 1)[:, None] * m + np.arange(m + 1)[None, :]
+        win = fine[idx]                                    # (N - 1, m + 1, 2)
+        cubics = np.einsum("im,nmj->nij", _cubic_projector(m), win)
+        V = np.vander(np.arange(m + 1) / m, 4, increasing=True)
+        err = np.sqrt(np.mean(np.square(np.einsum("mi,nij->nmj", V, cubics) - win), axis=(0, 1)))
+        dt = float(t[1] - t[0]) if n > 1 else 1.0
+        return cls(float(t[0]), dt, cubics, err)
+
+    @property
+    def n(self) -> int:
+        """Number of samples covered (intervals + 1)."""
+        return self.cubics.shape[0] + 1
