@@ -115,3 +115,18 @@ def test_reopen_restores_the_prior_covariance_and_keeps_the_estimate(name, calib
     est.run_batch(rec.t[n:], rec.theta[n:], rec.tau[n:])
     sd = np.sqrt(np.diag(est.covariance))
     assert np.all(np.abs(est.estimate - TRUTH) <= 3 * sd)
+
+
+def test_default_step_does_not_read_numerical_damping_as_tissue_damping():
+    # a lightly damped sample (c ~ 4e-9 N s/m): at one Radau step per sample (10 kHz) Radau IIA's
+    # numerical damping of the jaw modes took the place of c, which came out 14 sigma low at 60 dB;
+    # at the output-error fit's step (the default, 2 per sample) the filter covers the truth
+    tissue = Tissue(3.7e-9, 1.4e-3)
+    rec = make_record("open", tissue, 10_000.0, 1.0, 60.0, seed=5)
+    cal = calibrate(rec)
+    z = {}
+    for ns in (None, 1):
+        last = run(create("ekf", substeps=ns), rec, calibration=cal, audit=False).iloc[-1]
+        z[ns] = (last["c"] - tissue.c) / last["c_std"]
+    assert abs(z[None]) < 3.0
+    assert z[1] < -5.0
