@@ -30,14 +30,14 @@ Covariance (honest, not a bound)
 --------------------------------
 The recursions are linear in the data: the error obeys ``delta_t = F_t delta_t-1 + a_t``,
 ``F = prod_rows (I - k phi^T)`` (k the step's gain vector), ``a_t`` the propagated gain-weighted
-noise. Its covariance is the prior ``p0 I`` propagated by F (what the estimator has not yet
-forgotten of its start: ~p0 until it has converged) plus the Newey-West (Bartlett) sum of the
-propagated noise terms, with the noise replaced by the a posteriori residuals
+noise. Its covariance is the prior ``diag(d^2)`` propagated by F (what the estimator has not yet
+forgotten of its start: ~d^2 until it has converged; ``d`` from the calibration, see ``p0``)
+plus the Newey-West (Bartlett) sum of the propagated noise terms, with the noise replaced by the a posteriori residuals
 (:func:`estimators.rls.hac_step`, error form; O(L) per sample, L the bandwidth). It is the
 covariance of *this* estimator's error, larger than least squares' (it says what the short
 memory costs). Caveats: the residuals early in a run still carry the unconverged error (they are
 forgotten with it); like every estimator on derived regressors it does not cover the
-errors-in-variables bias. ``p0`` (the prior variance of ``w0``) enters only the covariance.
+errors-in-variables bias. The prior (``p0``) enters only the covariance.
 """
 
 from __future__ import annotations
@@ -147,9 +147,10 @@ class GradientFamily(RegressionEstimator):
     _owner = ""
 
     def _common(self, p0, w0, joints, bandwidth) -> dict:
-        p0 = _number(f"{self._owner}.p0", p0)
-        if not 0.0 < p0 <= 1e200:
-            raise EstimatorError(f"{self._owner}.p0 must be in (0, 1e200] (SI units squared), got {p0!r}")
+        if p0 is not None:
+            p0 = _number(f"{self._owner}.p0", p0)
+            if not 0.0 < p0 <= 1e200:
+                raise EstimatorError(f"{self._owner}.p0 must be in (0, 1e200] (SI units squared) or None, got {p0!r}")
         return {"p0": p0, "w0": _check_w0(self._owner, w0), "joints": _check_joints(self._owner, joints),
                 "bandwidth": _check_bandwidth(self._owner, bandwidth)}
 
@@ -167,8 +168,24 @@ class GradientFamily(RegressionEstimator):
         self._colsum = np.zeros(5)
         self._hac, self._ring, self._rmeta, self._kw = hac_state(bandwidth_for(s["bandwidth"], context))
         self._gains = np.zeros((m, 2))
-        self._cov = np.eye(2) * s["p0"]
+        self._d = self._prior_std(context)
+        self._cov = np.diag(self._d ** 2)
         self._residual = np.full(m, np.nan)
+
+    def _prior_std(self, context: Context) -> np.ndarray:
+        """Prior std of the start's error per parameter (N s/m, N/m): sqrt(p0) if given; else from
+        the calibration's first estimate (how far the start ``w0`` is from it, plus 3 of its
+        sigmas), the only scale the record offers; without one, 1 N s/m and 1 N/m."""
+        s = self._settings
+        if s["p0"] is not None:
+            return np.full(2, math.sqrt(s["p0"]))
+        cal = context.calibration
+        if cal is not None and cal.model == "kelvin-voigt" and cal.initial is not None and cal.initial_cov is not None:
+            sd = np.sqrt(np.diag(np.asarray(cal.initial_cov, float)))
+            d = np.abs(np.asarray(cal.initial, float) - self._w) + 3.0 * sd
+            if np.all(np.isfinite(d)) and np.all(d > 0.0):
+                return d
+        return np.ones(2)
 
     def _need_state(self) -> None:
         if getattr(self, "_w", None) is None:
@@ -181,7 +198,7 @@ class GradientFamily(RegressionEstimator):
         a covariance, so the recursion itself goes on unchanged."""
         self._need_state()
         self._hac, self._ring, self._rmeta, self._kw = hac_state(len(self._kw))
-        self._cov = np.eye(2) * self._settings["p0"]
+        self._cov = np.diag(self._d ** 2)
 
     def _step(self) -> tuple[float, float]:
         raise NotImplementedError
@@ -192,8 +209,15 @@ class GradientFamily(RegressionEstimator):
         C = np.empty((n, 2, 2))
         E = np.empty((n, m))
         step, eps = self._step()
-        gradient_kernel(Y, Phi, self._normalised, step, eps, self._w, self._colsum, self._hac, self._ring,
-                        self._rmeta, self._kw, self._settings["p0"], W, C, E, self._gains)
+        # the kernel's prior is p0 I: it runs in the coordinates w / d, where the prior is I (the
+        # column-normalised recursion is the same in them: Gamma scales by 1 / d^2, phi by d)
+        d = self._d
+        w = self._w / d
+        gradient_kernel(Y, Phi * d, self._normalised, step, eps, w, self._colsum, self._hac, self._ring,
+                        self._rmeta, self._kw, 1.0, W, C, E, self._gains)
+        self._w = w * d
+        W *= d
+        C *= np.outer(d, d)
         if n:
             self._residual = E[-1].copy()
             self._cov = C[-1].copy()
@@ -244,12 +268,13 @@ class Gradient(GradientFamily):
         conformance record), and on 6 seeded 4 s, 40 dB records its error at the end was ~9 (c)
         and ~8 (k) times the Cramér-Rao bound. Smaller gains come closer to the bound on long
         records (0.005: ~5 and ~4) but converge more slowly (0.005: 14 % off after 0.6 s).
-    p0 : float
-        Prior variance of ``w0`` for the honest covariance, SI units squared (the recursion does
-        not use it). Default 1: sigma 1 N s/m and 1 N/m, a hundred times the most viscous and
-        the stiffest samples of the paper's table, so any tissue is inside it; it is forgotten
-        as the start is (a vaguer p0 keeps sigma meaninglessly large for longer: 1e20 still
-        dominates sigma after 5000 samples of ``ng``).
+    p0 : float, optional
+        Prior variance of the start's error for the honest covariance, SI units squared, both
+        parameters (the recursion does not use it). Default: per parameter from the record, the
+        squared distance of ``w0`` from the calibration's first estimate plus 3 of its sigmas
+        (the start is that far off; a fixed p0 = 1, a hundred times the stiffest sample, kept
+        sigma 1e3-1e6 times the bound after a 1 s record, because the start is forgotten slowly
+        in the less excited direction); 1 when the calibration has no Kelvin-Voigt estimate.
     w0 : (float, float)
         Initial (c N s/m, k N/m).
     joints : {'2', '1', 'both'}
@@ -262,7 +287,7 @@ class Gradient(GradientFamily):
     _normalised = False
     _owner = "Gradient"
 
-    def __init__(self, *, gain: float = 0.012, p0: float = 1.0, w0: tuple[float, float] = (1e-9, 1e-7),
+    def __init__(self, *, gain: float = 0.012, p0: float | None = None, w0: tuple[float, float] = (1e-9, 1e-7),
                  joints: str = "2", bandwidth: int | None = None) -> None:
         gain = _number("Gradient.gain", gain)
         if not 0.0 < gain < 1.0:

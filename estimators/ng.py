@@ -48,12 +48,13 @@ class NormalisedGradient(GradientFamily):
         control. A small eps gives the rows near a zero crossing of the excitation, which are
         mostly noise, a full step: on 40 dB records eps = 1e-6 was 2-3 times further from the
         bound than eps = 1 (6 seeds, same mu).
-    p0 : float
-        Prior variance of ``w0`` for the honest covariance, SI units squared (the recursion does
-        not use it). Default 1: sigma 1 N s/m and 1 N/m, a hundred times the most viscous and
-        the stiffest samples of the paper's table, so any tissue is inside it; it is forgotten
-        as the start is (a vaguer p0 keeps sigma meaninglessly large for longer: 1e20 still
-        dominates sigma after 5000 samples of ``ng``).
+    p0 : float, optional
+        Prior variance of the start's error for the honest covariance, SI units squared, both
+        parameters (the recursion does not use it). Default: per parameter from the record, the
+        squared distance of ``w0`` from the calibration's first estimate plus 3 of its sigmas
+        (the start is that far off; a fixed p0 = 1, a hundred times the stiffest sample, kept
+        sigma 1e3-1e6 times the bound after a 1 s record, because the start is forgotten slowly
+        in the less excited direction); 1 when the calibration has no Kelvin-Voigt estimate.
     w0 : (float, float)
         Initial (c N s/m, k N/m).
     joints : {'2', '1', 'both'}
@@ -66,7 +67,7 @@ class NormalisedGradient(GradientFamily):
     _normalised = True
     _owner = "NormalisedGradient"
 
-    def __init__(self, *, mu: float = 0.003, eps: float = 1.0, p0: float = 1.0,
+    def __init__(self, *, mu: float = 0.003, eps: float = 1.0, p0: float | None = None,
                  w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "2", bandwidth: int | None = None) -> None:
         mu = _number("NormalisedGradient.mu", mu)
         if not 0.0 < mu < 2.0:
