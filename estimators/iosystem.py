@@ -8,18 +8,23 @@ discrete gripper (:func:`microgrip.dynamics.gripper_system` with ``dt``) and the
 (:func:`microgrip.controller.controller_system` with ``dt``); :func:`estimating_loop` does that.
 
 State. python-control's state vector *is* the estimator's state: each supported estimator class
-has a packer that writes every attribute its next update reads into a flat vector and back. The
-block's update unpacks the vector into a private estimator object, calls its ``update`` once and
-packs the result, so it is a pure function of (state, input): nothing carried in the closure
-matters between calls (``tests/test_iosystem.py`` checks this by stepping from one state twice
-with other states in between). The first ``2 p`` entries of the state are the read-out (the
-estimate and its std after the last absorbed sample), which the output function returns as it
-is: python-control evaluates outputs several times a sample in an interconnection, updates
-once. Packers exist for ``rls`` and ``kf`` (regression kind; their honest-covariance sums
-included); the augmented filters ``ekf``, ``ukf`` are not blocks yet (their state holds a
-variable-length start-up buffer and the integrator's workspace). Batch estimators (``oe``,
-``static``) need the whole record and cannot be causal blocks. Anything without a packer is
-refused (a SettingError) rather than run with a hidden state.
+has a packer that writes every attribute its next update reads into a flat vector and back
+(integer ring heads and counters as exact floats). The block's update loads the vector into a
+private estimator object, runs its update once (the unvalidated batch step ``_run`` on the row it
+built: the public ``update``'s checks would only re-check that row) and stores the result, so it
+is a pure function of (state, input): nothing carried in the closure matters between calls
+(``tests/test_iosystem.py`` checks this by stepping from one state twice with other states in
+between). The first ``2 p`` entries of the state are the read-out (the estimate and its std after
+the last absorbed sample, exactly the history row of :func:`~estimators.runner.run`), which the
+output function returns as it is: python-control evaluates outputs several times a sample in an
+interconnection, updates once. Packers exist for the regression estimators ``rls``, ``kf``,
+``window``, ``ng`` and ``gradient`` (their honest-covariance sums and rings included; ``window``
+carries its whole stored window, ``3 m length`` values: 60 000 at the default 20 000 samples, and
+python-control stores the state at every sample, so give a block a window of what the run needs).
+The augmented filters ``ekf``, ``ukf`` are not blocks yet (their state holds a variable-length
+start-up buffer and the integrator's workspace). Batch estimators (``oe``, ``static``) need the
+whole record and cannot be causal blocks. Anything without a packer is refused (a SettingError)
+rather than run with a hidden state.
 
 Timing. At sample k the block's output is the read-out of its state x_k, i.e. the estimate
 after the samples it has absorbed *before* k (a one-sample delay, as any discrete block without
@@ -36,13 +41,21 @@ estimate therefore lags the input by M samples (plus the one-sample read-out del
 2.7 ms, for the default 5 ms cubic filter at 10 kHz. In exchange the regression rows are those of
 ``run`` (same filter on the same numbers): the block's output at k + M + 1 is the history row of
 record sample k. The first and last M samples have no regression row, as in ``run``.
+
+Same numbers needs the same ``dt``, to the last bit. A :class:`~microgrip.records.Record` carries
+``span / (n - 1)`` of its time stamps, which can be the nominal period plus an ulp (400 samples at
+10 kHz: 1.0000000000000002e-4 s); build the block with ``record.dt`` to reproduce ``run`` on a
+record. The derivative kernels scale with 1/dt and 1/dt^2, so an ulp of dt moves the rows by
+~1e-16 .. 1e-13 relative: ``rls``, ``window``, ``ng``, ``gradient`` then differ by ~1e-12, but
+``kf`` by O(1) for hundreds of samples once its estimated noise level (~1e-30 (N m)^2) starts at
+sample ``bandwidth + 1`` (the Joseph form's cancellation, :mod:`estimators.kalman`; ``run`` does
+the same on two records one ulp of dt apart).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import control as ct
 import numpy as np
@@ -53,9 +66,12 @@ from microgrip.params import GripperParams
 from microgrip.regressors import Differentiator, held_torque, joint_rows, regression_rows
 from microgrip.validation import number, show
 
-from .base import Context, Estimator, RegressionEstimator, StateEstimator, create
+from .base import BatchResult, Context, Estimator, RegressionEstimator, StateEstimator, create
+from .gradient import Gradient, GradientFamily
 from .kalman import KalmanRLS
+from .ng import NormalisedGradient
 from .rls import ForgettingFactorRLS
+from .window import SlidingWindowLS
 
 __all__ = ["iosystem", "estimating_loop", "INPUTS", "block_delay"]
 
@@ -69,44 +85,59 @@ _DT_RTOL = 1e-9
 # ---------------------------------------------------------------------------------------------
 # Packers: the estimator's complete mutable state <-> a flat vector
 # ---------------------------------------------------------------------------------------------
-@dataclass(frozen=True)
 class _Packer:
-    names: tuple[str, ...]
-    pack: Callable[[Estimator], np.ndarray]
-    unpack: Callable[[Estimator, np.ndarray], None]
+    """The named array attributes of one (private) estimator object <-> a flat float vector.
 
+    At construction every packed attribute of ``est`` (as it is after ``reset``) is replaced by a
+    private contiguous copy that the packer keeps; :meth:`load` writes a state vector into those
+    arrays in place (one slice copy per attribute, no allocation; integer arrays, ring-buffer
+    heads and counts far below 2^53, are cast from exact floats) and re-attaches any that the
+    estimator's update rebound; :meth:`store` writes the attributes' current values into a given
+    vector. ``step`` is the estimator's unvalidated batch update ``step(est, Y, Phi)`` on
+    ``Y`` (1, m), ``Phi`` (1, m, 2): the public ``update``'s checks are the block's to make once
+    (the rows it builds are finite floats of the right shape by construction).
+    """
 
-def _array_packer(prefix: str, est: Estimator, attrs: tuple[str, ...]) -> _Packer:
-    """Pack the named array attributes of ``est`` (as they are after ``reset``), in order; integer
-    arrays (ring-buffer heads and counts, far below 2^53) travel as exact floats."""
-    shapes = [(a, np.shape(_get(est, a)), np.asarray(_get(est, a)).dtype) for a in attrs]
-
-    def pack(e):
-        return np.concatenate([np.asarray(_get(e, a), float).ravel() for a, _, _ in shapes])
-
-    def unpack(e, v):
+    def __init__(self, est: Estimator, prefix: str, attrs: tuple[str, ...],
+                 step: Callable[[Estimator, np.ndarray, np.ndarray], BatchResult]) -> None:
+        fields = []
+        names: list[str] = []
         i = 0
-        for a, shape, dtype in shapes:
-            size = int(np.prod(shape, dtype=np.int64))
-            _set(e, a, v[i:i + size].reshape(shape).astype(dtype, copy=True))
-            i += size
+        for a in attrs:
+            *path, last = a.split(".")
+            owner = est
+            for part in path:
+                owner = owner.__dict__[part]  # the packers name attributes explicitly: no getattr fall-backs
+            d = owner.__dict__
+            arr = np.array(d[last], copy=True, order="C")
+            if arr.dtype.kind not in "fi":
+                raise TypeError(f"_Packer: attribute {a} has dtype {arr.dtype}")  # a packer's own bug
+            d[last] = arr
+            fields.append((d, last, arr, arr.reshape(-1), i, i + arr.size))
+            names += [f"{prefix}{a.strip('_').replace('.', '_')}_{j}" for j in range(arr.size)]
+            i += arr.size
+        self._fields = tuple(fields)
+        self.size = i
+        self.names = tuple(names)
+        self.step = step
 
-    names = tuple(f"{prefix}{a.strip('_').replace('.', '_')}_{j}" for a, shape, _ in shapes
-                  for j in range(int(np.prod(shape, dtype=np.int64))))
-    return _Packer(names, pack, unpack)
+    def load(self, v: np.ndarray) -> None:
+        """Make the estimator's state the vector ``v`` (``size``,), in place."""
+        for d, last, arr, flat, lo, hi in self._fields:
+            if d[last] is not arr:
+                d[last] = arr
+            flat[:] = v[lo:hi]
 
+    def store(self, out: np.ndarray) -> None:
+        """Write the estimator's state into ``out`` (``size``,), in place."""
+        for d, last, _, _, lo, hi in self._fields:
+            out[lo:hi] = d[last].reshape(-1)
 
-def _get(obj, dotted: str):
-    for part in dotted.split("."):
-        obj = obj.__dict__[part]  # the packers name attributes explicitly: no getattr fall-backs
-    return obj
-
-
-def _set(obj, dotted: str, value) -> None:
-    *path, last = dotted.split(".")
-    for part in path:
-        obj = obj.__dict__[part]
-    setattr(obj, last, value)
+    def pack(self) -> np.ndarray:
+        """The estimator's state as a new vector."""
+        out = np.empty(self.size)
+        self.store(out)
+        return out
 
 
 #: Every attribute an update of the honest covariance reads (Newey-West sums and rings; the
@@ -115,12 +146,27 @@ _HAC = ("_hac", "_ring", "_rmeta", "_qacc", "_qring", "_qmeta")
 
 
 def _rls_packer(est: ForgettingFactorRLS) -> _Packer:
-    return _array_packer("rls", est, ("_theta", "_ud", "_residual", *_HAC))
+    return _Packer(est, "rls", ("_theta", "_ud", "_residual", *_HAC), ForgettingFactorRLS._run)
 
 
 def _kf_packer(est: KalmanRLS) -> _Packer:
-    lrv = ("_r", "_lrv", "_lrv_ring", "_lrv_meta") if est.__dict__.get("_lrv") is not None else ("_r",)
-    return _array_packer("kf", est, ("_kf.x", "_kf.P", "_residual", *lrv, *_HAC))
+    lrv = ("_r", "_lrv", "_lrv_ring", "_lrv_meta") if est.__dict__["_lrv"] is not None else ("_r",)
+    return _Packer(est, "kf", ("_kf.x", "_kf.P", "_residual", *lrv, *_HAC), KalmanRLS._run)
+
+
+def _window_packer(est: SlidingWindowLS) -> _Packer:
+    # the stored window (length x m x 3: phi, y of each row), its head/count/rebuild counter,
+    # the sums it slides, the Newey-West sums, the prior mean (moved by reopen) and the read-outs;
+    # the Bartlett weights, the prior weight and the rebuild period are constants of the settings
+    return _Packer(est, "window", ("_w", "_w0", "_buf", "_meta", "_sums", "_qacc", "_cov", "_residual"),
+                   SlidingWindowLS._run)
+
+
+def _gradient_packer(est: GradientFamily) -> _Packer:
+    # estimate, running column statistics (sums, row count, peaks), the error propagation's sums
+    # and ring, the per-row gains (scratch, written before read) and the read-outs
+    return _Packer(est, est.name, ("_w", "_colsum", "_hac", "_ring", "_rmeta", "_gains", "_cov", "_residual"),
+                   GradientFamily._run)
 
 
 # The augmented filters (ekf, ukf) are not blocks yet: their state includes the initial window's
@@ -129,6 +175,9 @@ def _kf_packer(est: KalmanRLS) -> _Packer:
 _PACKERS: dict[type, Callable[[Estimator], _Packer]] = {
     ForgettingFactorRLS: _rls_packer,
     KalmanRLS: _kf_packer,
+    SlidingWindowLS: _window_packer,
+    NormalisedGradient: _gradient_packer,
+    Gradient: _gradient_packer,
 }
 
 
@@ -193,10 +242,11 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
     ----------
     estimator : Estimator or str
         A registered estimator's name (default settings) or an instance (cloned: the block does
-        not touch it). Supported: ``rls``, ``kf``.
+        not touch it). Supported: ``rls``, ``kf``, ``window``, ``ng``, ``gradient``.
     dt : float
         Sample period, s: the block's timebase; must match the calibration's rate and the other
-        blocks' timebase.
+        blocks' timebase. To reproduce :func:`~estimators.runner.run` on a record, its
+        ``record.dt`` (module docstring).
     gripper : GripperParams, optional
         The gripper constants the estimator believes; the paper's by default.
     calibration : Calibration, optional
@@ -264,12 +314,15 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
 
 def _state_block(est, packer: _Packer, dt: float, outputs, name):
     p2 = len(outputs)
-    x0 = np.concatenate([_readout(est), packer.pack(est)])
+    x0 = np.concatenate([_readout(est), packer.pack()])
 
     def updfcn(t, x, u, params):
-        packer.unpack(est, x[p2:])
+        packer.load(x[p2:])
         est.update(float(t), u[0:2], u[2:4])
-        return np.concatenate([_readout(est), packer.pack(est)])
+        out = np.empty(p2 + packer.size)
+        out[:p2] = _readout(est)
+        packer.store(out[p2:])
+        return out
 
     def outfcn(t, x, u, params):
         return x[:p2]
@@ -280,33 +333,42 @@ def _state_block(est, packer: _Packer, dt: float, outputs, name):
 
 def _regression_block(est, packer: _Packer, dt: float, g: GripperParams, diff: Differentiator, hold: str,
                       outputs, name):
-    p2 = len(outputs)
+    p = len(outputs) // 2
+    p2 = 2 * p
     rows = joint_rows(est.joints)
     m = diff.margin(dt)
     nw = 2 * m + 1  # == window_samples + 4: the centre's rates need the smoothed centre +- 2
     # state: read-out (2p), samples seen, previous torque (2), the raw window (nw, 4) oldest first
     i_count, i_tau, i_win = p2, p2 + 1, p2 + 3
     i_est = i_win + 4 * nw
-    x0 = np.concatenate([_readout(est), [0.0, 0.0, 0.0], np.zeros(4 * nw), packer.pack(est)])
+    x0 = np.concatenate([_readout(est), [0.0, 0.0, 0.0], np.zeros(4 * nw), packer.pack()])
     kernels = diff.centre_kernels(dt)
+    zoh = hold == "zoh"
+    step = packer.step
 
     def updfcn(t, x, u, params):
+        out = np.array(x, dtype=float)  # the new state (python-control keeps what it is given)
         count = int(x[i_count])
-        tau = u[2:4]
-        held = tau if (hold != "zoh" or count == 0) else 0.5 * (tau + x[i_tau:i_tau + 2])
-        win = x[i_win:i_est].reshape(nw, 4)
-        win = np.concatenate([win[1:], [[u[0], u[1], held[0], held[1]]]])
-        out = np.array(x, dtype=float)
+        tau2, tau4 = float(u[2]), float(u[3])
+        if zoh and count > 0:  # held_torque: the staircase's local average
+            h2, h4 = 0.5 * (tau2 + x[i_tau]), 0.5 * (tau4 + x[i_tau + 1])
+        else:
+            h2, h4 = tau2, tau4
         out[i_count] = count + 1
-        out[i_tau:i_tau + 2] = tau
-        out[i_win:i_est] = win.ravel()
+        out[i_tau] = tau2
+        out[i_tau + 1] = tau4
+        out[i_win:i_est - 4] = x[i_win + 4:i_est]  # the window slides by one sample (4 values)
+        out[i_est - 4:i_est] = (u[0], u[1], h2, h4)
         if count + 1 >= nw:
-            sm, rt, ac = (v[:, None] for v in diff.centre(win, kernels))
+            sm, rt, ac = (v[:, None] for v in diff.centre(out[i_win:i_est].reshape(nw, 4), kernels))
             y, phi = regression_rows(sm[0], sm[1], rt[0], rt[1], ac[0], ac[1], sm[2], sm[3], g, rows)
-            packer.unpack(est, x[i_est:])
-            est.update(y[0], phi[0])
-            out[:p2] = _readout(est)
-            out[i_est:] = packer.pack(est)
+            packer.load(x[i_est:])
+            res = step(est, np.ascontiguousarray(y), np.ascontiguousarray(phi))
+            out[:p] = res.estimate[0]
+            for j in range(p):
+                v = res.covariance[0, j, j]
+                out[p + j] = math.sqrt(v) if v >= 0 else math.nan  # as runner.history_frame
+            packer.store(out[i_est:])
         return out
 
     def outfcn(t, x, u, params):

@@ -15,8 +15,11 @@ from estimators.runner import run
 from microgrip.calibrate import Calibration
 from microgrip.controller import SafeGrip
 from microgrip.errors import SettingError
+from microgrip.measure import ChannelNoise, Noise
+from microgrip.params import Tissue
 from microgrip.records import record_from_frame
 from microgrip.regressors import Differentiator
+from microgrip.simulate import simulate
 
 DT = 1e-4
 SIGMA = 1e-7
@@ -29,24 +32,39 @@ def _grid(n: int) -> np.ndarray:
     return ((n - 1) * DT) * (np.arange(n, dtype=float) / (n - 1))
 
 
+def _record_dt(n: int) -> float:
+    """The sample period a Record of ``_grid(n)`` carries: span / (n - 1), which can be DT plus an ulp
+    (n = 400: 1.0000000000000002e-4). The block must run at that very float: the derivative kernels
+    scale with 1/dt and 1/dt^2, and kf's estimated noise level (~1e-30 (N m)^2 from its sample L + 1
+    on) turns a 1-ulp difference in its rows into an O(1) one in its estimate (run() itself does the
+    same between two records one ulp of dt apart)."""
+    t = _grid(n)
+    return record_from_frame(pd.DataFrame({"t": t, "theta2": 0 * t, "theta4": 0 * t, "tau2": 0 * t,
+                                           "tau4": 0 * t})).dt
+
+
+#: Estimators and settings of the equality tests: window short enough to slide (and to rebuild its
+#: sums) within the records here.
+SETTINGS = {"rls": {}, "kf": {}, "ng": {}, "gradient": {}, "window": {"length": 150, "recompute": 64}}
+
+
 def _loop_and_run(name: str, n: int, seed: int):
     noise = SIGMA * np.random.default_rng(seed).standard_normal((n, 2))
-    block = iosystem(name, DT, calibration=CAL, theta0=tuple(noise[0]))
+    dt = _record_dt(n)
+    block = iosystem(create(name, **SETTINGS[name]), dt, calibration=CAL, theta0=tuple(noise[0]))
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "Unused output")  # gripper.u_dot is not routed anywhere
-        loop = estimating_loop(block, SafeGrip(discrete=True), dt=DT, noise=noise)
+        loop = estimating_loop(block, SafeGrip(discrete=True), dt=dt, noise=noise)
     x0 = np.concatenate([np.zeros(loop.nstates - block.nstates), block.x0])
     resp = ct.input_output_response(loop, _grid(n), 0.0, x0)
     out = pd.DataFrame(resp.outputs.T, columns=resp.output_labels)
     rec = record_from_frame(out[["theta2", "theta4", "tau2", "tau4"]].assign(t=resp.time))
-    hist = run(create(name), rec, calibration=CAL, bound=False, audit=False)
+    assert rec.dt == dt
+    hist = run(create(name, **SETTINGS[name]), rec, calibration=CAL, bound=False, audit=False)
     return block, out, hist
 
 
-# kf is left out of the equality: its block and run() agree to ~1e-9 only until its estimated noise
-# level starts (sample ~L), then part (a known defect, noted in issue 10); its update is still a pure
-# function of the state (below)
-@pytest.fixture(scope="module", params=["rls"])
+@pytest.fixture(scope="module", params=sorted(SETTINGS))
 def loop_run(request):
     n = 400
     return request.param, *_loop_and_run(request.param, n, seed=10)
@@ -74,8 +92,8 @@ def test_interconnected_loop_gives_runner_estimates(loop_run):
         assert abs(ref[-1] - w0[j]) > 1e-3 * abs(w0[j])  # the estimate moved: not a trivial equality
     for col in ("c_std", "k_std"):
         blk, ref = _aligned(block, out, hist, col)
-        # the first rows' std (prior-dominated, ~1e19) differ by ~2e-4 in the honest covariance's start
-        np.testing.assert_allclose(blk[5:], ref[5:], rtol=1e-9, atol=0)
+        assert np.isfinite(blk).all()
+        np.testing.assert_allclose(blk, ref, rtol=1e-9, atol=0)
 
 
 @pytest.mark.filterwarnings("ignore:Unused output")
@@ -86,10 +104,14 @@ def test_loop_feeds_the_estimator_what_the_controller_read(loop_run):
     assert np.array_equal(out["tau4"].to_numpy(), np.zeros(len(out)))
 
 
-@pytest.mark.parametrize("name", ["rls", "kf"])
+#: The pure-function test: window short enough to slide and rebuild within its 16 rows.
+PURE = {**SETTINGS, "window": {"length": 8, "recompute": 5}}
+
+
+@pytest.mark.parametrize("name", sorted(PURE))
 def test_update_is_a_pure_function_of_the_state(name):
     rng = np.random.default_rng(3)
-    block = iosystem(name, DT, calibration=CAL)
+    block = iosystem(create(name, **PURE[name]), DT, calibration=CAL)
     u = np.array([1e-6, -2e-7, -5e-10, 0.0])
     n = 70  # > 2 M + 1 = 55: the regression block absorbs rows too
     x = block.x0
@@ -104,6 +126,34 @@ def test_update_is_a_pure_function_of_the_state(name):
     assert np.array_equal(block._rhs(k * DT, states[k], u), again)
     assert np.array_equal(block._out(0.0, states[n], u), states[n][:4])  # outputs: the read-out
     assert not np.array_equal(states[n][:2], block.x0[:2])  # the estimate moved
+
+
+@pytest.fixture(scope="module")
+def long_record():
+    """2400 samples (0.24 s) of the digital safe grip on paper case 1, angle noise 1e-7 rad."""
+    n = 2400
+    df = simulate(Tissue(8.4e-6, 2.5e-3), SafeGrip(discrete=True), duration=(n - 1) * DT,
+                  noise=Noise(theta2=ChannelNoise(sigma=SIGMA), theta4=ChannelNoise(sigma=SIGMA), seed=5))
+    rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]])
+    assert rec.n == n
+    return rec
+
+
+@pytest.mark.parametrize("name", ["kf", "window"])
+def test_block_on_a_record_gives_runner_estimates_over_thousands_of_samples(name, long_record):
+    # kf's estimated noise level starts at sample L + 1 (~108): the block follows run() through it and
+    # ~2300 samples beyond; window's default length does not slide here, a 500-sample one does
+    rec = long_record
+    settings = {"length": 500} if name == "window" else {}
+    block = iosystem(create(name, **settings), rec.dt, calibration=CAL, theta0=tuple(rec.theta[0]))
+    resp = ct.input_output_response(block, rec.t, np.column_stack([rec.theta, rec.tau]).T, block.x0)
+    hist = run(create(name, **settings), rec, calibration=CAL, bound=False, audit=False)
+    out = pd.DataFrame(resp.outputs.T, columns=resp.output_labels)
+    for col in ("c", "k", "c_std", "k_std"):
+        blk, ref = _aligned(block, out, hist, col)
+        assert len(blk) == len(hist) - 1 >= 2000
+        assert np.isfinite(blk).all()
+        np.testing.assert_allclose(blk, ref, rtol=1e-9, atol=0)
 
 
 def test_centre_is_the_interior_of_apply():
