@@ -60,10 +60,12 @@ from collections.abc import Callable
 import control as ct
 import numpy as np
 
+from microgrip._numba_cache import cached_jit
 from microgrip.calibrate import Calibration
 from microgrip.errors import SettingError
+from microgrip.kinematics import chain_core
 from microgrip.params import GripperParams
-from microgrip.regressors import Differentiator, held_torque, joint_rows, regression_rows
+from microgrip.regressors import Differentiator, held_torque, joint_rows
 from microgrip.validation import number, show
 
 from .base import BatchResult, Context, Estimator, RegressionEstimator, StateEstimator, create
@@ -205,6 +207,79 @@ def _readout(est: Estimator) -> np.ndarray:
     return np.concatenate([w, std])
 
 
+# ---------------------------------------------------------------------------------------------
+# The regression front end, compiled: the centre of Differentiator.centre, bit for bit
+# ---------------------------------------------------------------------------------------------
+def _correlation_weights(kernel: np.ndarray) -> tuple[np.ndarray, int]:
+    """``scipy.ndimage.convolve1d``'s view of a convolution kernel: the reversed weights and the
+    branch its C loop takes (1 symmetric, -1 antisymmetric, 0 general; the same |difference| <=
+    DBL_EPSILON test), so that :func:`_correlate_at` repeats its sums in its order."""
+    w = np.ascontiguousarray(np.asarray(kernel, dtype=float)[::-1])
+    n = len(w)
+    h = n // 2
+    if n % 2 == 0:
+        return w, 0
+    eps = np.finfo(float).eps
+    if all(abs(w[h + i] - w[h - i]) <= eps for i in range(1, h + 1)):
+        return w, 1
+    if all(abs(w[h + i] + w[h - i]) <= eps for i in range(1, h + 1)):
+        return w, -1
+    return w, 0
+
+
+@cached_jit()
+def _correlate_at(x, col, c, w, kind):
+    """``convolve1d`` of column ``col`` of ``x`` at row ``c`` (its support inside ``x``): the
+    arithmetic of ``NI_Correlate1D`` (scipy/ndimage/src/ni_filters.c), term by term."""
+    s1 = len(w) // 2
+    s2 = len(w) - s1 - 1
+    if kind > 0:
+        acc = x[c, col] * w[s1]
+        for j in range(-s1, 0):
+            acc += (x[c + j, col] + x[c - j, col]) * w[s1 + j]
+    elif kind < 0:
+        acc = x[c, col] * w[s1]
+        for j in range(-s1, 0):
+            acc += (x[c + j, col] - x[c - j, col]) * w[s1 + j]
+    else:
+        acc = x[c + s2, col] * w[s1 + s2]
+        for j in range(-s1, s2):
+            acc += x[c + j, col] * w[s1 + j]
+    return acc
+
+
+@cached_jit()
+def _centre(win, ws, ks, w1, k1, w2, k2, smooth, out):
+    """:meth:`Differentiator.centre` of the window ``win`` (nw, q) into ``out`` (3, q) (smoothed,
+    rate, acceleration at the centre); ``smooth`` (5, q) scratch: the smoothed centre +- 2."""
+    mid = win.shape[0] // 2
+    q = win.shape[1]
+    for col in range(q):
+        for i in range(5):
+            smooth[i, col] = _correlate_at(win, col, mid - 2 + i, ws, ks)
+        out[0, col] = smooth[2, col]
+        out[1, col] = _correlate_at(smooth, col, 2, w1, k1)
+        out[2, col] = _correlate_at(smooth, col, 2, w2, k2)
+
+
+@cached_jit()
+def _rows(cen, s2, s4, u, consts, rows, Y, Phi):
+    """:func:`microgrip.regressors.regression_rows` of one sample from the centre ``cen`` (3, 4:
+    smoothed, rate, acceleration of theta2, theta4, tau2, tau4) and its chain's ``s2, s4, u``
+    (computed by numpy: its transcendental functions are the regression's), the same operations
+    in the same order; ``consts`` = (I2, c2, k2, I4, c4, k4); writes ``Y`` (1, m), ``Phi`` (1, m, 2)."""
+    ud = s2 * cen[1, 0] - s4 * cen[1, 1]
+    for j in range(len(rows)):
+        if rows[j] == 0:
+            Y[0, j] = consts[0] * cen[2, 0] + consts[1] * cen[1, 0] + consts[2] * cen[0, 0] - cen[0, 2]
+            Phi[0, j, 0] = -s2 * ud
+            Phi[0, j, 1] = -s2 * u
+        else:
+            Y[0, j] = consts[3] * cen[2, 1] + consts[4] * cen[1, 1] + consts[5] * cen[0, 1] - cen[0, 3]
+            Phi[0, j, 0] = s4 * ud
+            Phi[0, j, 1] = s4 * u
+
+
 def block_delay(estimator: Estimator | str, dt: float, differentiator: Differentiator | None = None) -> int:
     """Samples by which the block's output lags :func:`estimators.runner.run`'s history.
 
@@ -335,14 +410,20 @@ def _regression_block(est, packer: _Packer, dt: float, g: GripperParams, diff: D
                       outputs, name):
     p = len(outputs) // 2
     p2 = 2 * p
-    rows = joint_rows(est.joints)
     m = diff.margin(dt)
     nw = 2 * m + 1  # == window_samples + 4: the centre's rates need the smoothed centre +- 2
     # state: read-out (2p), samples seen, previous torque (2), the raw window (nw, 4) oldest first
     i_count, i_tau, i_win = p2, p2 + 1, p2 + 3
     i_est = i_win + 4 * nw
     x0 = np.concatenate([_readout(est), [0.0, 0.0, 0.0], np.zeros(4 * nw), packer.pack()])
-    kernels = diff.centre_kernels(dt)
+    (ws, ks), (w1, k1), (w2, k2) = (_correlation_weights(k) for k in diff.centre_kernels(dt))
+    smooth = np.empty((5, 4))
+    cen = np.empty((3, 4))
+    geometry = (g.d, g.l, g.th2_hat, g.th4_hat, g.u_hat)  # kinematics.chain's, in its order
+    consts = np.array([g.I2, g.c2, g.k2, g.I4, g.c4, g.k4])
+    rows = np.array(joint_rows(est.joints), dtype=np.int64)
+    Y = np.empty((1, len(rows)))
+    Phi = np.empty((1, len(rows), 2))
     zoh = hold == "zoh"
     step = packer.step
 
@@ -360,10 +441,11 @@ def _regression_block(est, packer: _Packer, dt: float, g: GripperParams, diff: D
         out[i_win:i_est - 4] = x[i_win + 4:i_est]  # the window slides by one sample (4 values)
         out[i_est - 4:i_est] = (u[0], u[1], h2, h4)
         if count + 1 >= nw:
-            sm, rt, ac = (v[:, None] for v in diff.centre(out[i_win:i_est].reshape(nw, 4), kernels))
-            y, phi = regression_rows(sm[0], sm[1], rt[0], rt[1], ac[0], ac[1], sm[2], sm[3], g, rows)
+            _centre(out[i_win:i_est].reshape(nw, 4), ws, ks, w1, k1, w2, k2, smooth, cen)
+            _, _, u_, s2, s4 = chain_core(cen[0, 0:1], cen[0, 1:2], *geometry)
+            _rows(cen, s2[0], s4[0], u_[0], consts, rows, Y, Phi)
             packer.load(x[i_est:])
-            res = step(est, np.ascontiguousarray(y), np.ascontiguousarray(phi))
+            res = step(est, Y, Phi)
             out[:p] = res.estimate[0]
             for j in range(p):
                 v = res.covariance[0, j, j]

@@ -169,6 +169,48 @@ def test_centre_is_the_interior_of_apply():
             assert np.array_equal(a, b[k])
 
 
+@pytest.mark.parametrize("dt, diff", [(DT, Differentiator()), (5e-4, Differentiator()),
+                                      (DT, Differentiator(window_s=2e-3, polyorder=2))])
+def test_compiled_centre_is_differentiator_centre_bit_for_bit(dt, diff):
+    # the block's compiled front end repeats scipy.ndimage's sums in their order: any other order
+    # would move kf's rows by an ulp, and its estimate by O(1) (module docstring)
+    from estimators.iosystem import _centre, _correlation_weights
+
+    rng = np.random.default_rng(6)
+    m = diff.margin(dt)
+    kern = diff.centre_kernels(dt)
+    (ws, ks), (w1, k1), (w2, k2) = (_correlation_weights(k) for k in kern)
+    smooth, out = np.empty((5, 4)), np.empty((3, 4))
+    for _ in range(300):
+        scale = 10.0 ** rng.uniform(-12, 0, size=4)
+        win = np.cumsum(rng.standard_normal((2 * m + 1, 4)), axis=0) * scale + rng.standard_normal(4) * scale
+        _centre(win, ws, ks, w1, k1, w2, k2, smooth, out)
+        for a, b in zip(out, diff.centre(win, kern), strict=True):
+            assert np.array_equal(a, b)
+
+
+@pytest.mark.parametrize("joints", ["1", "2", "both"])
+def test_compiled_rows_are_regression_rows_bit_for_bit(joints):
+    from estimators.iosystem import _rows
+    from microgrip.kinematics import chain_core
+    from microgrip.params import GripperParams
+    from microgrip.regressors import joint_rows, regression_rows
+
+    rng = np.random.default_rng(7)
+    g = GripperParams()
+    rows = joint_rows(joints)
+    consts = np.array([g.I2, g.c2, g.k2, g.I4, g.c4, g.k4])
+    Y, Phi = np.empty((1, len(rows))), np.empty((1, len(rows), 2))
+    for _ in range(300):
+        cen = rng.standard_normal((3, 4)) * np.array([[1e-3, 1e-4, 1e-9, 1e-10], [1e-1, 1e-2, 0, 0],
+                                                     [1e2, 1e1, 0, 0]]) * 10.0 ** rng.uniform(-3, 1)
+        _, _, u, s2, s4 = chain_core(cen[0, 0:1], cen[0, 1:2], g.d, g.l, g.th2_hat, g.th4_hat, g.u_hat)
+        _rows(cen, s2[0], s4[0], u[0], consts, np.array(rows, dtype=np.int64), Y, Phi)
+        y, phi = regression_rows(*(cen[i, j:j + 1] for i, j in ((0, 0), (0, 1), (1, 0), (1, 1), (2, 0), (2, 1),
+                                                                (0, 2), (0, 3))), g, rows)
+        assert np.array_equal(Y, y) and np.array_equal(Phi, phi)
+
+
 def _one_line(exc):
     msg = str(exc.value)
     assert "\n" not in msg and msg
