@@ -132,8 +132,9 @@ class _Packer:
 
     def store(self, out: np.ndarray) -> None:
         """Write the estimator's state into ``out`` (``size``,), in place."""
-        for d, last, _, _, lo, hi in self._fields:
-            out[lo:hi] = d[last].reshape(-1)
+        for d, last, arr, flat, lo, hi in self._fields:
+            a = d[last]
+            out[lo:hi] = flat if a is arr else a.reshape(-1)  # rebound by the update (a fresh read-out)
 
     def pack(self) -> np.ndarray:
         """The estimator's state as a new vector."""
@@ -278,6 +279,47 @@ def _rows(cen, s2, s4, u, consts, rows, Y, Phi):
             Y[0, j] = consts[3] * cen[2, 1] + consts[4] * cen[1, 1] + consts[5] * cen[0, 1] - cen[0, 3]
             Phi[0, j, 0] = s4 * ud
             Phi[0, j, 1] = s4 * u
+
+
+@cached_jit()
+def _advance(x, u, out, i_count, i_tau, i_win, i_est, zoh, ws, ks, w1, k1, w2, k2, smooth, cen):
+    """The regression block's front end: ``out`` = ``x`` with one more sample (count, previous
+    torque, the raw window slid by one sample, the held torque of :func:`held_torque`); once the
+    window is full, its centre into ``cen`` (:func:`_centre`) and True."""
+    for i in range(out.shape[0]):
+        out[i] = x[i]
+    count = x[i_count]
+    if zoh and count > 0.0:  # the staircase's local average
+        h2 = 0.5 * (u[2] + x[i_tau])
+        h4 = 0.5 * (u[3] + x[i_tau + 1])
+    else:
+        h2 = u[2]
+        h4 = u[3]
+    out[i_count] = count + 1.0
+    out[i_tau] = u[2]
+    out[i_tau + 1] = u[3]
+    for i in range(i_win, i_est - 4):
+        out[i] = x[i + 4]
+    out[i_est - 4] = u[0]
+    out[i_est - 3] = u[1]
+    out[i_est - 2] = h2
+    out[i_est - 1] = h4
+    nw = (i_est - i_win) // 4
+    if count + 1.0 < nw:
+        return False
+    _centre(out[i_win:i_est].reshape(nw, 4), ws, ks, w1, k1, w2, k2, smooth, cen)
+    return True
+
+
+@cached_jit()
+def _readout_row(W, C, out):
+    """The history row of :func:`estimators.runner.history_frame` into ``out[:2 p]``: the estimate
+    ``W[0]`` and the square roots of the variances ``C[0]`` (NaN where negative)."""
+    p = W.shape[1]
+    for j in range(p):
+        out[j] = W[0, j]
+        v = C[0, j, j]
+        out[p + j] = math.sqrt(v) if v >= 0.0 else math.nan
 
 
 def block_delay(estimator: Estimator | str, dt: float, differentiator: Differentiator | None = None) -> int:
@@ -426,30 +468,20 @@ def _regression_block(est, packer: _Packer, dt: float, g: GripperParams, diff: D
     Phi = np.empty((1, len(rows), 2))
     zoh = hold == "zoh"
     step = packer.step
+    assert i_est - i_win == 4 * nw
 
     def updfcn(t, x, u, params):
-        out = np.array(x, dtype=float)  # the new state (python-control keeps what it is given)
-        count = int(x[i_count])
-        tau2, tau4 = float(u[2]), float(u[3])
-        if zoh and count > 0:  # held_torque: the staircase's local average
-            h2, h4 = 0.5 * (tau2 + x[i_tau]), 0.5 * (tau4 + x[i_tau + 1])
-        else:
-            h2, h4 = tau2, tau4
-        out[i_count] = count + 1
-        out[i_tau] = tau2
-        out[i_tau + 1] = tau4
-        out[i_win:i_est - 4] = x[i_win + 4:i_est]  # the window slides by one sample (4 values)
-        out[i_est - 4:i_est] = (u[0], u[1], h2, h4)
-        if count + 1 >= nw:
-            _centre(out[i_win:i_est].reshape(nw, 4), ws, ks, w1, k1, w2, k2, smooth, cen)
-            _, _, u_, s2, s4 = chain_core(cen[0, 0:1], cen[0, 1:2], *geometry)
-            _rows(cen, s2[0], s4[0], u_[0], consts, rows, Y, Phi)
+        x = np.asarray(x, dtype=float)
+        out = np.empty(x.shape[0])  # the new state (python-control keeps what it is given)
+        if _advance(x, np.asarray(u, dtype=float), out, i_count, i_tau, i_win, i_est, zoh, ws, ks, w1, k1, w2, k2,
+                    smooth, cen):
+            # numpy float64 scalars: the same ufunc loops (cos, sin, arctan2, sqrt) as the record's
+            # arrays in run(), and IEEE arithmetic, at a fifth of the cost of 1-element arrays
+            _, _, u_, s2, s4 = chain_core(cen[0, 0], cen[0, 1], *geometry)
+            _rows(cen, s2, s4, u_, consts, rows, Y, Phi)
             packer.load(x[i_est:])
             res = step(est, Y, Phi)
-            out[:p] = res.estimate[0]
-            for j in range(p):
-                v = res.covariance[0, j, j]
-                out[p + j] = math.sqrt(v) if v >= 0 else math.nan  # as runner.history_frame
+            _readout_row(res.estimate, res.covariance, out)
             packer.store(out[i_est:])
         return out
 
