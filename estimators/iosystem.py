@@ -50,6 +50,14 @@ record. The derivative kernels scale with 1/dt and 1/dt^2, so an ulp of dt moves
 ``kf`` by O(1) for hundreds of samples once its estimated noise level (~1e-30 (N m)^2) starts at
 sample ``bandwidth + 1`` (the Joseph form's cancellation, :mod:`estimators.kalman`; ``run`` does
 the same on two records one ulp of dt apart).
+
+Cost. The regression front end (window slide, the centre's smoothing and derivative sums in
+``scipy.ndimage``'s order, the regression row's arithmetic) is compiled, the chain's cos, sin,
+arctan2 and sqrt stay numpy's (on float64 scalars: the ufunc loops ``run`` uses), and the
+packers copy slices into the private estimator's own arrays: a block update is ~20 us at 10 kHz
+on this machine, about three times python-control's own per-sample cost of a trivial block with
+the same state (``benchmarks/bench_iosystem.py``: ``ratio_vs_floor``); the compiled batch path
+of ``run`` stays 10-25 times faster per sample (``ratio_vs_direct``).
 """
 
 from __future__ import annotations
