@@ -47,6 +47,7 @@ import numpy as np
 from microgrip.errors import SettingError
 from microgrip.params import GripperParams
 from microgrip.reconstruct import SmoothTorque
+from microgrip.regressors import Differentiator
 from microgrip.validation import number, show
 
 if TYPE_CHECKING:
@@ -200,6 +201,17 @@ class RegressionEstimator(Estimator):
     """An estimator fed the regression of paper eqs (7)-(8), one sample (row block) at a time."""
 
     kind: ClassVar[str] = "regression"
+    #: What one row of :meth:`update` holds (``rows`` of :func:`microgrip.regressors.build_regression`):
+    #: 'torque', paper eqs (7)-(8) as they stand (y N m, phi columns multiply c and k), or 'force',
+    #: each row divided by its lever arm (y the sample's force F N, phi = (u_dot m/s, u m)): the form
+    #: an estimator of a model nonlinear in (u, u_dot) needs. The runner builds the rows it declares.
+    rows: ClassVar[str] = "torque"
+
+    @property
+    def differentiator(self) -> Differentiator | None:
+        """The smoothing filter the estimator's rows should be built with when the caller gives
+        none (:func:`estimators.runner.run`); None (the default) for ``Differentiator()``."""
+        return None
 
     @property
     @abc.abstractmethod

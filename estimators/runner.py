@@ -126,13 +126,16 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
     alarms = None
     guard = 0
     if isinstance(estimator, RegressionEstimator):
+        # the caller's filter, else the one the estimator declares (None: the default), and the
+        # rows it declares (torque: paper eqs 7-8; force: divided by the lever arms)
+        diff = differentiator if differentiator is not None else estimator.differentiator
         reg = build_regression(record, g, joints=estimator.joints, derivatives=derivatives,
-                               differentiator=differentiator, hold=calibration.hold)
+                               differentiator=diff, hold=calibration.hold, rows=estimator.rows)
         attrs.update(joints=estimator.joints, derivatives=derivatives)
         args = (reg.y, reg.phi)
         t, index = reg.t, reg.index
         if derivatives == "derive":  # a row sees the samples within the smoothing filter's margin either side
-            guard = 2 * (differentiator or Differentiator()).margin(record.dt)
+            guard = 2 * (diff or Differentiator()).margin(record.dt)
     elif isinstance(estimator, StateEstimator):
         args = (record.t, record.theta, record.tau)
         t, index = record.t, np.arange(record.n)

@@ -36,6 +36,7 @@ __all__ = [
     "Differentiator",
     "Regression",
     "JOINTS",
+    "ROWS",
     "DERIVATIVES",
     "joint_rows",
     "held_torque",
@@ -46,6 +47,11 @@ __all__ = [
 
 #: Accepted values of ``joints``: joint 1 (actuated jaw, eq 1), joint 2 (passive jaw, eq 2), both.
 JOINTS = ("1", "2", "both")
+#: What a regression row holds: 'torque', paper eqs (7)-(8) as they stand (y N m), or 'force', each
+#: joint's row divided by its lever arm (-s2 for joint 1, s4 for joint 2): y is then the sample's
+#: force F (N, tension positive) and phi = (u_dot m/s, u m), still ``F = c u_dot + k u`` for
+#: Kelvin-Voigt, and what a model nonlinear in (u, u_dot) needs (:mod:`estimators.hc_rls`).
+ROWS = ("torque", "force")
 #: Where rates and accelerations come from: derived from the angles (default), or measured by a
 #: sensor (the record's ``theta*_dot``, ``theta*_ddot`` columns; never the simulator's ``_true`` ones).
 DERIVATIVES = ("derive", "measured")
@@ -215,7 +221,7 @@ def held_torque(tau: np.ndarray, hold: str) -> np.ndarray:
 
 def build_regression(record: Record, gripper: GripperParams | None = None, *, joints: str = "both",
                      derivatives: str = "derive", differentiator: Differentiator | None = None,
-                     hold: str = "cubic") -> Regression:
+                     hold: str = "cubic", rows: str = "torque") -> Regression:
     """Regression ``y = phi^T (c, k)`` of paper eqs (7)-(8) from a record.
 
     Parameters
@@ -232,6 +238,10 @@ def build_regression(record: Record, gripper: GripperParams | None = None, *, jo
         record's sensor columns ``theta*_dot``, ``theta*_ddot`` (an InputError if it has none).
     hold : {'zoh', 'linear', 'cubic'}
         How the torques move between samples (:func:`held_torque`; derived regressions only).
+    rows : {'torque', 'force'}
+        'torque' (default): the equations as they stand, y in N m. 'force': each row divided by
+        its lever arm (-s2 for joint 1, s4 for joint 2, on the same smoothed angles): y is the
+        sample's force F (N), phi = (u_dot m/s, u m) (:data:`ROWS`).
 
     Returns
     -------
@@ -239,6 +249,7 @@ def build_regression(record: Record, gripper: GripperParams | None = None, *, jo
         ``t`` (n,), ``y`` (n, m), ``phi`` (n, m, 2), with m = 1 or 2. With derived rates the
         first and last :meth:`Differentiator.margin` samples are dropped (one-sided fits).
     """
+    per = choice("rows", rows, ROWS)
     rows = joint_rows(joints)
     choice("derivatives", derivatives, DERIVATIVES)
     g = gripper if gripper is not None else GripperParams()
@@ -269,6 +280,11 @@ def build_regression(record: Record, gripper: GripperParams | None = None, *, jo
         m = diff.margin(record.dt)
         keep = slice(m, len(t) - m)
     y, phi = regression_rows(th2, th4, w2, w4, a2, a4, tau2, tau4, g, rows)
+    if per == "force":
+        ch = chain(th2, th4, g)
+        arm = np.column_stack([(-ch.s2, ch.s4)[r] for r in rows])
+        y = y / arm
+        phi = phi / arm[:, :, None]
     return Regression(t[keep], y[keep], phi[keep], joints, derivatives == "derive", np.arange(len(t))[keep])
 
 
