@@ -26,6 +26,7 @@ from microgrip.calibrate import Calibration
 from microgrip.errors import MicrogripError
 from microgrip.params import GripperParams, Tissue
 from microgrip.records import Record
+from microgrip.tissue import HuntCrossley
 
 from .base import (
     BatchEstimator,
@@ -37,10 +38,13 @@ from .base import (
     convert_settings,
 )
 
-__all__ = ["check_estimator", "checks", "reference_record", "TISSUE"]
+__all__ = ["check_estimator", "checks", "reference_record", "reference_record_hc", "TISSUE", "TISSUE_HC"]
 
 #: The tissue of the reference record.
 TISSUE = Tissue(3e-5, 8e-4)
+#: The tissue of the Hunt-Crossley reference record (for estimators of (k, b, n)): compressed
+#: ~1 um throughout (the torque's offset exceeds its multisine), |b delta_dot / k| up to ~1.
+TISSUE_HC = HuntCrossley(k=0.8, b=1e3, n=1.5)
 
 
 @functools.lru_cache(maxsize=1)
@@ -59,6 +63,20 @@ def reference_record() -> Record:
     b = simulate(TISSUE, OpenLoop(tau2=Constant(-1e-10)), duration=0.3, initial_state=x0, rate_sensor=True)
     b = b.iloc[1:].assign(t=b["t"].iloc[1:] + a["t"].iloc[-1])
     return record_from_frame(pd.concat([a, b], ignore_index=True), source="the conformance record")
+
+
+@functools.lru_cache(maxsize=1)
+def reference_record_hc() -> Record:
+    """0.6 s of a multisine on jaw 2 (always compressing) on :data:`TISSUE_HC`, exact angles and
+    rates, 10 kHz: the noise-free check of estimators of Hunt-Crossley (k, b, n)."""
+    from microgrip.controller import OpenLoop
+    from microgrip.records import record_from_frame
+    from microgrip.signals import Multisine
+    from microgrip.simulate import simulate
+
+    a = simulate(TISSUE_HC, OpenLoop(tau2=Multisine(1e-11, 2.0, 200.0, 8, offset=-1e-10)), duration=0.6,
+                 rate_sensor=True)
+    return record_from_frame(a, source="the Hunt-Crossley conformance record")
 
 
 def _calibration(rec: Record) -> Calibration:
@@ -82,7 +100,7 @@ def _samples(est: Estimator, rec: Record, n: int | None = None) -> list[tuple]:
     from microgrip.regressors import build_regression
 
     if isinstance(est, RegressionEstimator):
-        reg = build_regression(rec, joints=est.joints, derivatives="measured")
+        reg = build_regression(rec, joints=est.joints, derivatives="measured", rows=est.rows)
         rows = [(reg.y[i], reg.phi[i]) for i in range(len(reg.t))]
     else:
         rows = [(float(rec.t[i]), rec.theta[i], rec.tau[i]) for i in range(rec.n)]
@@ -241,10 +259,15 @@ def check_batch_equals_loop(est: Estimator) -> None:
 
 
 def check_noise_free_convergence(est: Estimator) -> None:
-    """On exact data every estimated parameter ends within 1 % of the truth, with a sane covariance."""
-    e = _feed(est.clone(), reference_record())
+    """On exact data every estimated parameter ends within 1 % of the truth, with a sane covariance
+    (the Kelvin-Voigt record; the Hunt-Crossley one for an estimator of its (k, b, n))."""
+    if tuple(est.param_names) == HuntCrossley.param_names:
+        e = _feed(est.clone(), reference_record_hc())
+        truth = dict(zip(HuntCrossley.param_names, TISSUE_HC.as_array(), strict=True))
+    else:
+        e = _feed(est.clone(), reference_record())
+        truth = {"c": TISSUE.c, "k": TISSUE.k}
     w, cov = e.estimate, e.covariance
-    truth = {"c": TISSUE.c, "k": TISSUE.k}
     for i, p in enumerate(e.param_names):
         if p not in truth or (np.isnan(w[i]) and np.isinf(cov[i, i])):
             continue  # a parameter this estimator does not estimate (NaN, infinite variance)

@@ -257,6 +257,11 @@ def _si_covariance(theta, R, R0, acc, honest, out):
     if honest:
         S = np.empty((_P, _P))
         _qnw_meat(acc, theta, S)
+        # PSD in exact arithmetic; on (near) exact data the sums cancel to rounding: clip the
+        # negative eigenvalues (in R's equilibrated coordinates, where the scales are alike)
+        ls, vs = np.linalg.eigh(S * np.outer(d, d))
+        ls = np.maximum(ls, 0.0)
+        S = (vs * ls) @ vs.T / np.outer(d, d)
         C = P @ (R0 + S) @ P
     else:
         C = P

@@ -94,15 +94,23 @@ def run(args) -> int:
     method = args.method or DEFAULT_METHOD
     estimators.get(method)  # an unknown method fails before any work
     settings = _settings(args, method)
+    from ..tissue import MODELS
+
+    # a method of one model (its param_names are that model's: rls c, k; hc-rls k, b, n) or of
+    # any (a 'model' setting: oe, ekf, ukf)
+    own = next((m for m, cls in MODELS.items() if cls.param_names == estimators.create(method).param_names),
+               "kelvin-voigt")
     if args.model is not None:
         if "model" in settings:
             raise SettingError("the tissue model is given twice (--model and --set model=...)")
-        try:
+        if "model" in estimators.base._parameters(estimators.get(method)):
             settings.update(estimators.convert_settings(method, {"model": args.model}))
-        except SettingError:
-            raise SettingError(f"--model {args.model}: the method {method} estimates Kelvin-Voigt c, k only; use "
-                               "--method oe for the other tissue models") from None
-    model = settings.get("model", "kelvin-voigt")
+        elif args.model != own:
+            label = {"kelvin-voigt": "Kelvin-Voigt", "hunt-crossley": "Hunt-Crossley", "zener": "Zener"}[own]
+            raise SettingError(f"--model {args.model}: the method {method} estimates {label} "
+                               f"{', '.join(MODELS[own].param_names)} only; use --method oe for the other tissue "
+                               "models")
+    model = settings.get("model", own)
     if args.preset == "paper":
         from benchmarks.reproduce import paper_estimator
 
