@@ -11,7 +11,8 @@ Writes ``runs.csv`` (alarm times per record and method) and ``summary.csv`` (ala
 Usage::
 
     python benchmarks/bench_false_alarms.py [--records 5] [--duration 10] [--snr 40] [--rate 10000]
-                                            [--tissue kv] [--out results/false_alarms]
+                                            [--tissue kv] [--methods rls,kf,iv,hc-rls]
+                                            [--out results/false_alarms]
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from microgrip.tissue import HuntCrossley, Zener
 TISSUES = {"kv": Tissue(3e-5, 8e-4), "zener": Zener(k_e=8e-4, k_m=3e-5 / 5e-3, c_m=3e-5),
            "hunt-crossley": HuntCrossley(k=8e-4 * 1e-6 ** -0.5, b=3e-5 * 1e-6 ** -1.5, n=1.5)}
 
-METHODS = ("rls", "kf", "iv")
+METHODS = ("rls", "kf", "iv", "hc-rls")
 
 
 def main(argv: list[str] | None = None) -> int:

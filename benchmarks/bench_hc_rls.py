@@ -98,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         summ.append(out)
     summary = pd.DataFrame(summ)
     out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
     write_all([(runs, out / "runs.csv"), (summary, out / "summary.csv")], what="--out")
     with pd.option_context("display.width", 200, "display.max_columns", 30):
         print(summary.round(3).to_string(index=False))
