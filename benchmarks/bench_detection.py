@@ -120,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--after", type=float, default=1.0, help="record after the switch, s (default 1)")
     ap.add_argument("--snr", type=float, default=40.0, help="angle noise, dB (default 40)")
     ap.add_argument("--rate", type=float, default=10_000.0, help="sample rate, Hz (default 10000)")
-    ap.add_argument("--methods", default="rls,kf,iv", help="comma-separated regression estimators")
+    ap.add_argument("--methods", default="rls,kf,iv", help="comma-separated recursive estimators (rls, kf, iv, "
+                    "ekf, ukf, ...)")
     ap.add_argument("--switches", default=",".join(SWITCHES), help="comma-separated switches (default all)")
     ap.add_argument("--out", default="results/detection", help="output folder")
     a = ap.parse_args(argv)
@@ -140,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                                   rate=a.rate, noise=Noise.angles(a.snr, seed=2000 + seed))
                 rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]], source=f"{loop} {name} {seed}")
                 cal = calibrate(rec, hold="cubic" if loop == "open-loop" else "zoh", fit=False)
-                crlb = None
+                crlbs = {}  # per row grid: a regression's rows stop short of the record's ends, a filter's do not
                 for m in methods:
                     t0 = time.perf_counter()
                     h = run(estimators.create(m), rec, calibration=cal, detect=det, bound=False)
@@ -149,8 +150,10 @@ def main(argv: list[str] | None = None) -> int:
                     false = alarms[alarms < at - LEAD]
                     hits = alarms[alarms >= at - LEAD]
                     post = h[h.t >= at]
-                    if crlb is None:
-                        crlb = bound_after(df, at, b, cal, post.t.to_numpy())
+                    key = (len(post), float(post.t.iloc[0]) if len(post) else math.nan)
+                    if key not in crlbs:
+                        crlbs[key] = bound_after(df, at, b, cal, post.t.to_numpy())
+                    crlb = crlbs[key]
                     back = time_back(post, at, b, crlb) if hits.size else math.nan
                     rc, rk = ratio_at(post.reset_index(drop=True), b, crlb, at + 0.2)
                     oracle = run(estimators.create(m), after_switch(df, at)[1], calibration=cal, bound=False)
