@@ -35,6 +35,10 @@ filterpy is the reference implementation of the formulas: ``tests/test_augmented
 drives ``filterpy.kalman.ExtendedKalmanFilter`` / ``UnscentedKalmanFilter`` with the same fx, hx,
 F, Q, R and checks that both agree.
 
+State as a vector: :meth:`_Augmented.state_layout` writes the run's mutable state into a flat
+float vector of fixed length and back (:func:`estimators.iosystem`'s blocks keep it as
+python-control's state): the update after a ``load`` is that of the run the vector came from.
+
 Innovations: ``residual`` is the last innovation (rad); :attr:`_Augmented.innovation_cov` its
 covariance S (rad^2); :attr:`_Augmented.innovations` the last ``run_batch``'s (n, 2) innovations,
 (n, 2, 2) S and (n, 2) normalised innovations (S^-1/2 times the innovation, ~N(0, I) when the
@@ -191,9 +195,10 @@ class _Run:
         self.k = 0                       # samples absorbed
         self.hist_t = np.empty(0)        # the last <= 4 samples (torque polynomial and hold error)
         self.hist_tau = np.empty((0, 2))
-        self.buf_t: list[float] = []     # samples waiting for the initial window fit
-        self.buf_theta: list[np.ndarray] = []
-        self.buf_tau: list[np.ndarray] = []
+        self.nbuf = 0                    # samples waiting for the initial window fit: the first nbuf rows
+        self.buf_t = np.zeros(n_window)
+        self.buf_theta = np.zeros((n_window, 2))
+        self.buf_tau = np.zeros((n_window, 2))
         self.prior_w = None              # the read-outs emitted before the filter starts
         self.prior_cov = None
         self.last = (np.full(self.np, np.nan), np.full((self.np, self.np), np.nan), np.full(2, np.nan),
@@ -614,6 +619,28 @@ class _Augmented(StateEstimator):
             "sigma_theta": tuple(sigma),
             "converged": fit.converged, "at_bound": fit.at_bound}
 
+    # -- the state as a vector ---------------------------------------------------------------
+    def state_layout(self):
+        """The run's mutable state as one flat float vector of fixed length (python-control blocks).
+
+        Returns
+        -------
+        estimators._augmented_state.AugmentedState
+            ``size`` (the vector's length, fixed by the settings and the reset's context: model,
+            ``init_window / dt``), ``names`` (one label per entry), ``store(out)`` / ``pack()`` (the
+            state into a vector) and ``load(v)`` (the state from one), valid until the next
+            :meth:`reset`. The vector holds everything the next update reads that a reset does not
+            fix: the initial window's buffer (padded, with its count), the started flag, the filter's
+            x and P, the state scales, the angle bound, the torque process noise (with a set flag),
+            the samples absorbed, the last <= 4 samples (padded, with their count), the last
+            read-out and every array of the compiled filter's workspace (its Newton matrices and
+            predictor carry over between samples). :attr:`initialisation` and
+            :attr:`innovations` are diagnostics: not in it.
+        """
+        from ._augmented_state import AugmentedState
+
+        return AugmentedState(self, self._need_state())
+
     # -- absorbing samples --------------------------------------------------------------------
     def _need_state(self) -> _Run:
         if self._run is None:
@@ -633,20 +660,21 @@ class _Augmented(StateEstimator):
         i = 0
         if not run.started:
             # buffer until the window is complete; the prior is the read-out meanwhile
-            take = min(n, run.n_window - len(run.buf_t))
-            for j in range(take):
-                run.buf_t.append(float(t[j]))
-                run.buf_theta.append(theta[j])
-                run.buf_tau.append(tau[j])
+            nb = run.nbuf
+            take = min(n, run.n_window - nb)
+            run.buf_t[nb:nb + take] = t[:take]
+            run.buf_theta[nb:nb + take] = theta[:take]
+            run.buf_tau[nb:nb + take] = tau[:take]
+            run.nbuf = nb + take
             W[:take] = run.prior_w
             C[:take] = run.prior_cov
             i = take
-            if len(run.buf_t) < run.n_window:
+            if run.nbuf < run.n_window:
                 return W, C, E, SS
-            bt = np.array(run.buf_t)
-            bth = np.array(run.buf_theta)
-            bta = np.array(run.buf_tau)
-            run.buf_t, run.buf_theta, run.buf_tau = [], [], []
+            bt = run.buf_t.copy()
+            bth = run.buf_theta.copy()
+            bta = run.buf_tau.copy()
+            run.nbuf = 0
             self._initial_prior(bt, bth, bta)
             # the window again, through the filter: its last sample's read-out replaces the prior's
             rows = self._filter(bt, bth, bta, emit_from=len(bt) - 1)
@@ -717,7 +745,7 @@ class _Augmented(StateEstimator):
         run.last = (W[0], C[0], E[0], SS[0])
 
     def _check_time(self, run: _Run, t: np.ndarray) -> None:
-        prev = run.buf_t[-1] if run.buf_t else (run.hist_t[-1] if len(run.hist_t) else -math.inf)
+        prev = float(run.buf_t[run.nbuf - 1]) if run.nbuf else (run.hist_t[-1] if len(run.hist_t) else -math.inf)
         d = np.diff(np.concatenate([[prev], t]))
         if not np.all(d > 0):
             j = int(np.argmax(~(d > 0)))

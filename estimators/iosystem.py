@@ -76,6 +76,8 @@ from microgrip.params import GripperParams
 from microgrip.regressors import Differentiator, held_torque, joint_rows
 from microgrip.validation import number, show
 
+from ._augmented_state import AugmentedState
+from .augmented import AugmentedEKF, AugmentedUKF, _Augmented
 from .base import BatchResult, Context, Estimator, RegressionEstimator, StateEstimator, create
 from .gradient import Gradient, GradientFamily
 from .kalman import KalmanRLS
@@ -180,19 +182,26 @@ def _gradient_packer(est: GradientFamily) -> _Packer:
                    GradientFamily._run)
 
 
-# The augmented filters (ekf, ukf) are not blocks yet: their state includes the initial window's
-# sample buffer (variable length) and the integrator's Newton workspace, which a flat vector does
-# not hold without changing their numbers; they are refused rather than run with a hidden state.
-_PACKERS: dict[type, Callable[[Estimator], _Packer]] = {
+def _augmented_packer(est: _Augmented) -> AugmentedState:
+    # the augmented filters' own fixed-size state interface (estimators._augmented_state): the
+    # initial window's buffer padded with its count, the filter's x, P, scales, the hold's last
+    # samples, the read-out and the compiled filter's whole workspace; the settings, the gripper's
+    # arrays, the sigma-point weights and the calibration's prior are constants of the reset
+    return est.state_layout()
+
+
+_PACKERS: dict[type, Callable[[Estimator], _Packer | AugmentedState]] = {
     ForgettingFactorRLS: _rls_packer,
     KalmanRLS: _kf_packer,
     SlidingWindowLS: _window_packer,
     NormalisedGradient: _gradient_packer,
     Gradient: _gradient_packer,
+    AugmentedEKF: _augmented_packer,
+    AugmentedUKF: _augmented_packer,
 }
 
 
-def _packer(est: Estimator) -> _Packer:
+def _packer(est: Estimator) -> _Packer | AugmentedState:
     make = _PACKERS.get(type(est))
     if make is not None:
         return make(est)
@@ -437,7 +446,7 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
     return sys
 
 
-def _state_block(est, packer: _Packer, dt: float, outputs, name):
+def _state_block(est, packer: AugmentedState, dt: float, outputs, name):
     p2 = len(outputs)
     x0 = np.concatenate([_readout(est), packer.pack()])
 
