@@ -2,12 +2,13 @@
 
 Usage::
 
-    python benchmarks/bench_iosystem.py --out FILE.csv [--n 2000] [--repeat 3] [--estimators rls,kf,...]
+    python benchmarks/bench_iosystem.py --out FILE.csv [--n 2000] [--repeat 3] [--estimators rls,kf,...,ekf,ukf]
 
 The record is a digital-safe-grip run (``SafeGrip(discrete=True)``, paper case 1, 10 kHz, angle
 noise 1e-7 rad) simulated by the fast engine. For each estimator (``window`` with ``length=500``:
-the block carries its stored window, 3 values a sample), in the same process, after a warm-up
-call (compile time excluded), best of ``--repeat``:
+the block carries its stored window, 3 values a sample; ``ekf``, ``ukf`` with their default 0.1 s
+initial window: 1000 samples buffered, then the output-error fit of the window, in every route),
+in the same process, after a warm-up call (compile time excluded), best of ``--repeat``:
 
 ``direct``
     ``estimators.runner.run(estimator, record, calibration=..., bound=False, audit=False)``: the
@@ -98,7 +99,7 @@ def main(argv=None) -> pd.DataFrame:
     ap.add_argument("--out", required=True, help="CSV file to write")
     ap.add_argument("--n", type=int, default=2000, help="samples")
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--estimators", default="rls,kf,window,ng,gradient")
+    ap.add_argument("--estimators", default="rls,kf,window,ng,gradient,ekf,ukf")
     args = ap.parse_args(argv)
     warnings.filterwarnings("ignore", "Unused output")
     cal = Calibration(sigma_theta=(SIGMA, SIGMA), hold="zoh", rate=RATE)

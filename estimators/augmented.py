@@ -741,8 +741,13 @@ class _Augmented(StateEstimator):
         tau = _vector(f"{name}.update: tau", tau, 2)
         t = number(f"{name}.update: t", t, unit="s")
         self._check_time(run, np.array([t]))
+        self._step(t, theta, tau)
+
+    def _step(self, t: float, theta: np.ndarray, tau: np.ndarray) -> None:
+        """:meth:`update` without its checks (``t`` a float after the last sample's; ``theta``,
+        ``tau`` (2,) finite floats): the python-control block's update, whose caller guarantees them."""
         W, C, E, SS = self._absorb(np.array([t]), theta.reshape(1, 2), tau.reshape(1, 2))
-        run.last = (W[0], C[0], E[0], SS[0])
+        self._run.last = (W[0], C[0], E[0], SS[0])
 
     def _check_time(self, run: _Run, t: np.ndarray) -> None:
         prev = float(run.buf_t[run.nbuf - 1]) if run.nbuf else (run.hist_t[-1] if len(run.hist_t) else -math.inf)

@@ -446,15 +446,18 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
     return sys
 
 
-def _state_block(est, packer: AugmentedState, dt: float, outputs, name):
-    p2 = len(outputs)
+def _state_block(est: _Augmented, packer: AugmentedState, dt: float, outputs, name):
+    p = len(outputs) // 2
+    p2 = 2 * p
     x0 = np.concatenate([_readout(est), packer.pack()])
 
     def updfcn(t, x, u, params):
+        # python-control's times increase and its inputs are float arrays: the unvalidated step
+        u = np.asarray(u, dtype=float)
         packer.load(x[p2:])
-        est.update(float(t), u[0:2], u[2:4])
-        out = np.empty(p2 + packer.size)
-        out[:p2] = _readout(est)
+        est._step(float(t), u[0:2], u[2:4])
+        out = np.empty(p2 + packer.size)  # the new state (python-control keeps what it is given)
+        _readout_row(est.estimate.reshape(1, p), est.covariance.reshape(1, p, p), out)
         packer.store(out[p2:])
         return out
 

@@ -10,13 +10,14 @@ import pandas as pd
 import pytest
 
 from estimators import create, iosystem
+from estimators.base import Context
 from estimators.iosystem import estimating_loop
 from estimators.runner import run
 from microgrip.calibrate import Calibration
 from microgrip.controller import SafeGrip
 from microgrip.errors import SettingError
 from microgrip.measure import ChannelNoise, Noise
-from microgrip.params import Tissue
+from microgrip.params import GripperParams, Tissue
 from microgrip.records import record_from_frame
 from microgrip.regressors import Differentiator
 from microgrip.simulate import simulate
@@ -48,10 +49,11 @@ def _record_dt(n: int) -> float:
 SETTINGS = {"rls": {}, "kf": {}, "ng": {}, "gradient": {}, "window": {"length": 150, "recompute": 64}}
 
 
-def _loop_and_run(name: str, n: int, seed: int):
+def _loop_and_run(name: str, n: int, seed: int, settings: dict | None = None):
+    settings = SETTINGS[name] if settings is None else settings
     noise = SIGMA * np.random.default_rng(seed).standard_normal((n, 2))
     dt = _record_dt(n)
-    block = iosystem(create(name, **SETTINGS[name]), dt, calibration=CAL, theta0=tuple(noise[0]))
+    block = iosystem(create(name, **settings), dt, calibration=CAL, theta0=tuple(noise[0]))
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "Unused output")  # gripper.u_dot is not routed anywhere
         loop = estimating_loop(block, SafeGrip(discrete=True), dt=dt, noise=noise)
@@ -60,7 +62,7 @@ def _loop_and_run(name: str, n: int, seed: int):
     out = pd.DataFrame(resp.outputs.T, columns=resp.output_labels)
     rec = record_from_frame(out[["theta2", "theta4", "tau2", "tau4"]].assign(t=resp.time))
     assert rec.dt == dt
-    hist = run(create(name, **SETTINGS[name]), rec, calibration=CAL, bound=False, audit=False)
+    hist = run(create(name, **settings), rec, calibration=CAL, bound=False, audit=False)
     return block, out, hist
 
 
@@ -244,7 +246,117 @@ def test_unknown_or_unsuitable_estimator_is_a_setting_error():
     with pytest.raises(SettingError) as exc:
         iosystem(object(), DT)
     _one_line(exc)
-    for name in ("ekf", "ukf"):  # not packable yet: refused, never run with a hidden state
-        with pytest.raises(SettingError) as exc:
-            iosystem(name, DT, calibration=CAL)
-        assert "no state packing" in _one_line(exc)
+
+
+# ---------------------------------------------------------------------------------------------
+# The augmented filters (ekf, ukf) as blocks
+# ---------------------------------------------------------------------------------------------
+def _direct(name: str, settings: dict, rec, calibration=CAL):
+    """The filter's own batch path on the record, on a Context *without* the record's smooth torque
+    (a causal block has none; run() offline adds it, for the cubic hold only)."""
+    est = create(name, **settings)
+    est.reset(Context(GripperParams(), rec.dt, tuple(rec.theta[0]), calibration))
+    return est, est.run_batch(rec.t, rec.theta, rec.tau)
+
+
+def _compare_state_block(out: pd.DataFrame, res, hist=None):
+    """The block's output at k + 1 is the history row k (c, k, c_std, k_std), to 1e-9."""
+    std = np.sqrt(np.diagonal(res.covariance, axis1=1, axis2=2))
+    for j, col in enumerate(("c", "k")):
+        blk = out[col].to_numpy()[1:]
+        assert len(blk) == len(res.estimate) - 1
+        np.testing.assert_allclose(blk, res.estimate[:-1, j], rtol=1e-9, atol=0)
+        np.testing.assert_allclose(out[f"{col}_std"].to_numpy()[1:], std[:-1, j], rtol=1e-9, atol=0)
+        if hist is not None:
+            for c in (col, f"{col}_std"):
+                np.testing.assert_allclose(out[c].to_numpy()[1:], hist[c].to_numpy()[:-1], rtol=1e-9, atol=0)
+
+
+#: Augmented filters in the 400-sample loop: a 5 ms initial window (50 samples), so the block goes
+#: through the start-up (buffer, output-error fit of the window, the window through the filter).
+AUG = {"ekf": {"init_window": 0.005}, "ukf": {"init_window": 0.005}}
+
+
+@pytest.mark.filterwarnings("ignore:Unused output")
+@pytest.mark.parametrize("name", sorted(AUG))
+def test_augmented_block_in_the_loop_gives_the_direct_history(name):
+    n = 400
+    block, out, hist = _loop_and_run(name, n, seed=11, settings=AUG[name])
+    rec = record_from_frame(out[["theta2", "theta4", "tau2", "tau4"]].assign(t=_grid(n)))
+    est, res = _direct(name, AUG[name], rec)
+    assert est.initialisation["how"].startswith("output-error fit of the first 50 samples")
+    assert block.delay == 1 and np.isfinite(out[["c", "k", "c_std", "k_std"]].to_numpy()).all()
+    # zoh torques (the digital safe grip's): run()'s smooth torque is unused, run() is the same
+    _compare_state_block(out, res, hist)
+    w = res.estimate
+    assert np.array_equal(w[:49], np.broadcast_to(w[0], (49, 2)))  # the prior while buffering
+    assert not np.allclose(w[-1], w[0], rtol=1e-3)  # the filter moved it: not a trivial equality
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_augmented_block_on_a_record_gives_the_direct_history(name, long_record):
+    # the default 0.1 s initial window: 1000 samples buffered, then 1400 filtered
+    rec = long_record
+    block = iosystem(name, rec.dt, calibration=CAL, theta0=tuple(rec.theta[0]))
+    resp = ct.input_output_response(block, rec.t, np.column_stack([rec.theta, rec.tau]).T, block.x0)
+    out = pd.DataFrame(resp.outputs.T, columns=resp.output_labels)
+    est, res = _direct(name, {}, rec)
+    assert est.initialisation["window"] == 1000
+    hist = run(create(name), rec, calibration=CAL, bound=False, audit=False)
+    _compare_state_block(out, res, hist)
+    assert resp.states.shape[0] == block.nstates
+    np.testing.assert_allclose(res.estimate[-1], (8.4e-6, 2.5e-3), rtol=0.05)  # near the truth: it ran
+
+
+def test_ekf_block_started_from_a_calibration_gives_the_direct_history(long_record):
+    from estimators.calibration import calibrate
+
+    rec = long_record
+    cal = calibrate(rec)  # a first estimate: the filter starts from it at the window's end
+    block = iosystem("ekf", rec.dt, calibration=cal, theta0=tuple(rec.theta[0]))
+    resp = ct.input_output_response(block, rec.t, np.column_stack([rec.theta, rec.tau]).T, block.x0)
+    est, res = _direct("ekf", {}, rec, cal)
+    assert est.initialisation["how"].startswith("the calibration's first estimate")
+    _compare_state_block(pd.DataFrame(resp.outputs.T, columns=resp.output_labels), res)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_augmented_update_is_a_pure_function_of_a_fixed_size_state(name, long_record):
+    rec = long_record
+    settings = {"init_window": 0.003}  # 30 samples: buffered, fitted and filtered within 60 steps
+    block = iosystem(create(name, **settings), rec.dt, calibration=CAL, theta0=tuple(rec.theta[0]))
+    U = np.column_stack([rec.theta, rec.tau])
+    n = 60
+    x = block.x0
+    states = [x]
+    for k in range(n):
+        x = block._rhs(rec.t[k], x, U[k])
+        assert x.shape == (block.nstates,)  # fixed length: buffering, at the start, filtering
+        states.append(x)
+    i_started = 4 + block.state_labels.index(f"{name}_started")
+    started = [s[i_started] for s in states]
+    assert started[29] == 0.0 and started[30] == 1.0  # the filter started at sample 29
+    for k in (5, 29, 30, n - 3):  # buffering, the start (window fit), the first filtered, later
+        again = block._rhs(rec.t[k], states[k], U[k])
+        assert np.array_equal(again, states[k + 1], equal_nan=True)  # NaN: the innovation before the start
+        block._rhs(rec.t[3], states[3], U[3])  # other states through the same closure in between
+        block._rhs(rec.t[n - 1], states[n - 1], U[n - 1])
+        block._rhs(rec.t[40], states[40], 2 * U[40])
+        assert np.array_equal(block._rhs(rec.t[k], states[k], U[k]), again, equal_nan=True)
+    assert np.array_equal(block._out(0.0, states[n], U[0]), states[n][:4])  # outputs: the read-out
+    assert not np.array_equal(states[n][:2], block.x0[:2])  # the estimate moved
+    # the same length from w0 (started at reset): the layout does not depend on the phase
+    assert iosystem(create(name, w0=(1e-5, 1e-3), **settings), rec.dt, calibration=CAL).nstates == block.nstates
+
+
+def test_augmented_state_layout_is_stale_after_reset():
+    est = create("ekf")
+    ctx = Context(GripperParams(), DT, (0.0, 0.0), CAL)
+    est.reset(ctx)
+    layout = est.state_layout()
+    v = layout.pack()
+    assert v.shape == (layout.size,) == (len(layout.names),)
+    est.reset(ctx)
+    with pytest.raises(SettingError) as exc:
+        layout.load(v)
+    assert "stale" in _one_line(exc)
