@@ -21,17 +21,17 @@ entries               length                    what
 ``last_*``            np + np^2 + 2 + 4         the last read-out: estimate (SI), its covariance,
                                                 innovation (rad) and its covariance (rad^2)
 ``buf_*``             5 n_window                the initial window's samples (t, theta, tau)
-``work_*``            ~2100 (Kelvin-Voigt)      every array of the compiled filter's workspace
+``work_*``            2124 (Kelvin-Voigt)      every array of the compiled filter's workspace
                                                 (``_augmented_kernels.FilterWork``: the Newton
                                                 matrices and the predictor carry over between
                                                 samples; complex entries as (re, im), integer
                                                 ones as exact floats, at the end of the vector)
 ====================  ========================  ==================================================
 
-Kelvin-Voigt at 10 kHz with the default ``init_window`` (1000 samples): 7 174 entries, ~5000 of
-them the initial window's buffer. Before the start the entries of ``x`` .. ``work_*`` are unused
-(zeros and a fresh workspace); a loaded vector fully determines the next update (nothing else of
-the run that changes between samples).
+Kelvin-Voigt at 10 kHz with the default ``init_window`` (1000 samples): 7 203 entries, 5 000 of
+them the initial window's buffer and 2 124 the workspace. Before the start the entries of ``x``
+.. ``ang_max`` and ``work_*`` are unused (zeros and a fresh workspace); a loaded vector fully
+determines the next update (nothing else of the run changes between samples).
 
 Speed: the layout owns one float and one integer array; the run's state attributes are views into
 them after :meth:`AugmentedState.load`, which is then two array copies, and :meth:`~AugmentedState.store`

@@ -11,7 +11,8 @@ State. python-control's state vector *is* the estimator's state: each supported 
 has a packer that writes every attribute its next update reads into a flat vector and back
 (integer ring heads and counters as exact floats). The block's update loads the vector into a
 private estimator object, runs its update once (the unvalidated batch step ``_run`` on the row it
-built: the public ``update``'s checks would only re-check that row) and stores the result, so it
+built, or the augmented filters' ``_step`` on the sample: the public ``update``'s checks would
+only re-check what python-control guarantees) and stores the result, so it
 is a pure function of (state, input): nothing carried in the closure matters between calls
 (``tests/test_iosystem.py`` checks this by stepping from one state twice with other states in
 between). The first ``2 p`` entries of the state are the read-out (the estimate and its std after
@@ -21,15 +22,31 @@ interconnection, updates once. Packers exist for the regression estimators ``rls
 ``window``, ``ng`` and ``gradient`` (their honest-covariance sums and rings included; ``window``
 carries its whole stored window, ``3 m length`` values: 60 000 at the default 20 000 samples, and
 python-control stores the state at every sample, so give a block a window of what the run needs).
-The augmented filters ``ekf``, ``ukf`` are not blocks yet (their state holds a variable-length
-start-up buffer and the integrator's workspace). Batch estimators (``oe``, ``static``) need the
-whole record and cannot be causal blocks. Anything without a packer is refused (a SettingError)
-rather than run with a hidden state.
+The augmented filters ``ekf``, ``ukf`` pack through their own fixed-size state interface
+(:meth:`estimators.augmented._Augmented.state_layout`, :mod:`estimators._augmented_state`): the
+initial window's sample buffer padded to ``init_window / dt`` samples with its count, the started
+flag, the filter's x and P, the state scales, the torque process noise, the last <= 4 samples of
+the hold (padded, with their count), the last read-out and every array of the compiled filter's
+workspace (its factored Newton matrices and predictor carry over between samples): 7 203 values
+for Kelvin-Voigt at 10 kHz and the default 0.1 s window, 5 000 of them the buffer, whatever the
+run's phase; the settings, gripper arrays, sigma-point weights and the calibration's prior are
+constants of the reset and stay in the private estimator. python-control stores that state at
+every sample (~58 kB a sample: 140 MB for 2400 samples): fine for short simulations; give a long
+one a shorter ``init_window`` (or ``w0``, which starts the filter at once: the buffer stays unused
+but keeps its size). Batch estimators (``oe``, ``static``) need the whole record and cannot be
+causal blocks. Anything without a packer is refused (a SettingError) rather than run with a
+hidden state.
 
 Timing. At sample k the block's output is the read-out of its state x_k, i.e. the estimate
 after the samples it has absorbed *before* k (a one-sample delay, as any discrete block without
 feedthrough); the update absorbs sample k. State estimators absorb (t_k, theta_k, tau_k)
-directly: the block's output at k + 1 is the history row k of :func:`estimators.runner.run`.
+directly: the block's output at k + 1 is the history row k of the filter's ``run_batch`` on a
+:class:`~estimators.base.Context` without ``smooth_torque`` (through the initial window: the prior
+while it buffers, then the filter's read-out from the window's last sample on; the numbers are
+the same, bit for bit). Offline, :func:`estimators.runner.run` additionally gives the filter the
+record's band-limited torque between samples (``Context.smooth_torque``), which a causal block
+cannot have; the filters use it with the ``cubic`` hold only, so for held (``zoh``) torques, e.g.
+a ``SafeGrip(discrete=True)`` record, the block's output at k + 1 is ``run()``'s history row k.
 
 Regression estimators and causality. :func:`~estimators.runner.run` derives the rates and
 accelerations with a *centred* Savitzky-Golay filter (:class:`~microgrip.regressors.Differentiator`)
@@ -57,7 +74,12 @@ arctan2 and sqrt stay numpy's (on float64 scalars: the ufunc loops ``run`` uses)
 packers copy slices into the private estimator's own arrays: a block update is ~20 us at 10 kHz
 on this machine, about three times python-control's own per-sample cost of a trivial block with
 the same state (``benchmarks/bench_iosystem.py``: ``ratio_vs_floor``); the compiled batch path
-of ``run`` stays 10-25 times faster per sample (``ratio_vs_direct``).
+of ``run`` stays 10-25 times faster per sample (``ratio_vs_direct``). The ``ekf`` block calls the
+filter's per-sample step (the kernel of ``run_batch`` on one sample, plus its Python overhead) and
+copies its ~7 200-value state in and out: at 10 kHz, past the start-up, ~170 us a sample against
+~60 us of python-control's floor for that state size and ~16 us of the direct ``run_batch``
+(6000 samples: block 1.27 s, floor 0.35 s, direct 0.36 s, both including the initial window's
+output-error fit, ~0.2 s); ``ukf`` is alike.
 """
 
 from __future__ import annotations
@@ -376,7 +398,7 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
     ----------
     estimator : Estimator or str
         A registered estimator's name (default settings) or an instance (cloned: the block does
-        not touch it). Supported: ``rls``, ``kf``, ``window``, ``ng``, ``gradient``.
+        not touch it). Supported: ``rls``, ``kf``, ``window``, ``ng``, ``gradient``, ``ekf``, ``ukf``.
     dt : float
         Sample period, s: the block's timebase; must match the calibration's rate and the other
         blocks' timebase. To reproduce :func:`~estimators.runner.run` on a record, its
@@ -389,7 +411,8 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
         itself from a record it has not seen yet.
     theta0 : (float, float)
         First measured (theta2, theta4), rad: state estimators' initial guess (as
-        :func:`~estimators.runner.run` takes the record's first row).
+        :func:`~estimators.runner.run` takes the record's first row). The block's context has no
+        ``smooth_torque`` (module docstring, Timing).
     differentiator : Differentiator, optional
         Regression estimators: the smoothing filter (``Differentiator()`` by default).
     hold : {'zoh', 'linear', 'cubic'}, optional
