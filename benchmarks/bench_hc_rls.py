@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
                     t0 = time.perf_counter()
                     row = {"tissue": name, "loop": loop, "seed": seed, "method": label}
                     try:
-                        h = run(estimators.create(method, **settings), rec, calibration=cal, audit=False)
+                        h = run(estimators.create(method, **settings), rec, calibration=cal)  # as `estimate` runs it
                     except MicrogripError as exc:  # recorded, not fatal: one failed fit is a result too
                         print(f"{name:9s} {loop:6s} seed {seed} {label:14s} failed: {exc}", flush=True)
                         rows.append({**row, "error": str(exc)})

@@ -101,14 +101,14 @@ def audit_regression(estimator: RegressionEstimator | BatchEstimator, record: Re
     Returns
     -------
     Audit or None
-        None when the calibration has no Kelvin-Voigt fit, the estimator is not of (c, k), the
-        derivatives are measured, or the fit cannot be simulated.
+        None when the calibration has no fit of the estimator's own model (its parameters are
+        not the fit's), the derivatives are measured, or the fit cannot be simulated.
     """
     replicas = integer("audit: replicas", replicas, lo=2, hi=1000)
-    if (calibration.initial is None or calibration.initial_state is None or calibration.model != "kelvin-voigt"
-            or derivatives != "derive" or tuple(estimator.param_names) != ("c", "k")):
-        return None
     cls = model_class(calibration.model)
+    if (calibration.initial is None or calibration.initial_state is None or derivatives != "derive"
+            or tuple(estimator.param_names) != tuple(cls.param_names)):
+        return None
     p = np.asarray(calibration.initial, float)
     x0 = np.asarray(calibration.initial_state, float)
     try:
@@ -129,8 +129,10 @@ def audit_regression(estimator: RegressionEstimator | BatchEstimator, record: Re
         if isinstance(est, BatchEstimator):
             res = est.fit(rep)
         else:
+            # the rows and filter the runner builds for it (estimators.runner.run)
+            diff = differentiator if differentiator is not None else est.differentiator
             reg = build_regression(rep, gripper, joints=est.joints, derivatives="derive",
-                                   differentiator=differentiator, hold=calibration.hold)
+                                   differentiator=diff, hold=calibration.hold, rows=est.rows)
             res = est.run_batch(reg.y, reg.phi)
         errors.append(np.asarray(res.estimate, float) - p[None, :])
     e = np.stack(errors)  # (replicas, n, p)

@@ -225,7 +225,7 @@ def _add_audit(hist: pd.DataFrame, estimator: Estimator, record: Record, gripper
     found = audit_regression(estimator, record, gripper, calibration, derivatives=derivatives,
                              differentiator=differentiator)
     if found is None:
-        hist.attrs["audit"] = "skipped: needs the calibration's Kelvin-Voigt fit and derived derivatives"
+        hist.attrs["audit"] = "skipped: needs the calibration's fit of the estimator's model and derived derivatives"
         return
     for j, p in enumerate(names):
         std = hist[f"{p}_std"].to_numpy()
