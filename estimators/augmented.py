@@ -204,6 +204,7 @@ class _Run:
         self.last = (np.full(self.np, np.nan), np.full((self.np, self.np), np.nan), np.full(2, np.nan),
                      np.full((2, 2), np.nan))
         self.initialisation: dict = {}
+        self.restarts = 0                # re-starts after a detected change (reopen)
 
     def scale(self, sigma: np.ndarray, p: np.ndarray) -> None:
         """Fix the state scales (sigma and the jaw frequencies; Zener's F_m from k_m)."""
@@ -534,7 +535,7 @@ class _Augmented(StateEstimator):
 
         run = self._run
         s = self._settings
-        if self._calibration is not None:
+        if self._calibration is not None and run.restarts == 0:  # (the record's fit: not after a change)
             self._start_from_calibration(theta, tau, self._calibration)
             return
         sigma = self._sigma(theta)
@@ -784,21 +785,28 @@ class _Augmented(StateEstimator):
         return BatchResult(W, C, E)
 
     def reopen(self) -> None:
-        """Re-open the covariance of the log parameters to the prior's (the calibration's inflated
-        one, or the broad prior), keeping the estimate and the jaw state (after a detected change,
-        :mod:`estimators.detect`); their correlation with the jaw state is dropped."""
+        """After a detected change (:mod:`estimators.detect`): start again, as at the record's
+        start, from an output-error fit of the next ``init_window`` s (the new sample's data
+        alone); meanwhile the read-out is the current estimate with the broad prior's covariance.
+
+        Why not re-open the covariance in place: started from the old sample's estimate with a
+        re-opened covariance, the filter linearises far from the new sample and keeps what it
+        learns there; on a c x2, k x0.5 switch under the digital safe grip its k was still 18 of
+        its sigma off 0.2 s after the switch, where a start from the window fit (what a fresh
+        filter on the new data does) is within 2 CRLB."""
         run = self._need_state()
         if not run.started:
             return  # still on the prior
         nx = run.nx
-        P = run.P.copy()
-        P[nx:, :] = 0.0
-        P[:, nx:] = 0.0
-        P[nx:, nx:] = run.prior_V
-        run.P = P
-        w = np.exp(run.x[nx:])
-        cov = self._lognormal(run.x[nx:], run.prior_V)[1]
-        run.last = (w, cov, run.last[2].copy(), run.last[3].copy())
+        run.prior_V = np.diag(np.full(run.np, LOG_STD_MAX ** 2))
+        run.prior_w, run.prior_cov = self._lognormal(run.x[nx:], run.prior_V)
+        run.started = False
+        run.nbuf = 0
+        run.restarts += 1
+        # the window is filtered from its own first sample (its fit's state): no history before it
+        run.hist_t = np.empty(0)
+        run.hist_tau = np.empty((0, 2))
+        run.last = (run.prior_w.copy(), run.prior_cov.copy(), run.last[2].copy(), run.last[3].copy())
 
     # -- read-outs ----------------------------------------------------------------------------
     @property

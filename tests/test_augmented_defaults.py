@@ -99,20 +99,25 @@ def test_calibration_without_first_estimate_falls_back_to_the_window_fit(calibra
 
 
 @pytest.mark.parametrize("name", ["ekf", "ukf"])
-def test_reopen_restores_the_prior_covariance_and_keeps_the_estimate(name, calibrated):
+def test_reopen_restarts_from_a_window_fit_and_keeps_the_estimate_meanwhile(name, calibrated):
     rec, cal = calibrated
     est = create(name)
     est.reset(Context(GripperParams(), rec.dt, tuple(rec.theta[0]), cal))
     n = rec.n // 2
     est.run_batch(rec.t[:n], rec.theta[:n], rec.tau[:n])
+    assert est.initialisation["how"].startswith("the calibration's first estimate")
     w, narrow = est.estimate, est.log_covariance
     est.reopen()
-    np.testing.assert_array_equal(est.estimate, w)
-    prior = np.diag(est.initialisation["prior_log_std"]) ** 2
-    np.testing.assert_allclose(np.diag(est.log_covariance), np.diag(prior), rtol=1e-12)
+    # meanwhile: the estimate kept, the broad prior's covariance (the new sample is unknown)
+    np.testing.assert_allclose(est.estimate, w, rtol=1e-12)
+    assert not est.started
+    np.testing.assert_allclose(np.diag(est.log_covariance), LOG_STD_MAX ** 2, rtol=1e-12)
     assert np.all(np.diag(est.log_covariance) > 10 * np.diag(narrow))
-    # and it learns again from there: the rest of the record narrows it as before
+    # then a fresh start from the next window's own fit (not the whole record's calibration),
+    # and the rest of the record narrows it as before
     est.run_batch(rec.t[n:], rec.theta[n:], rec.tau[n:])
+    assert est.started
+    assert est.initialisation["how"].startswith("output-error fit of the first")
     sd = np.sqrt(np.diag(est.covariance))
     assert np.all(np.abs(est.estimate - TRUTH) <= 3 * sd)
 
