@@ -51,7 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--snr", type=float, default=40.0, help="angle noise, dB (default 40)")
     ap.add_argument("--rate", type=float, default=10_000.0, help="sample rate, Hz (default 10000)")
     ap.add_argument("--tissue", choices=tuple(TISSUES), default="kv", help="the constant sample (default kv)")
-    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated regression estimators")
+    ap.add_argument("--methods", default=",".join(METHODS),
+                    help="comma-separated recursive estimators; NAME:MODEL for a model's filter (ekf:hunt-crossley)")
     ap.add_argument("--out", default="results/false_alarms", help="output folder")
     a = ap.parse_args(argv)
     det = Detector()
@@ -69,12 +70,14 @@ def main(argv: list[str] | None = None) -> int:
             cal = calibrate(rec, hold="cubic" if loop == "open-loop" else "zoh", fit=False)
             for m in methods:
                 t0 = time.perf_counter()
-                h = run(estimators.create(m), rec, calibration=cal, detect=det, bound=False)
+                name, _, model = m.partition(":")  # "ekf:hunt-crossley": the estimator with that tissue model
+                est = estimators.create(name, model=model) if model else estimators.create(name)
+                h = run(est, rec, calibration=cal, detect=det, bound=False)
                 alarms = h.attrs.get("alarms_s", [])
                 rows.append({"seed": seed, "loop": loop, "method": m, "duration_s": rec.duration,
                              "alarms": len(alarms), "alarm_times_s": ";".join(f"{x:.4f}" for x in alarms),
                              "wall_s": time.perf_counter() - t0})
-                print(f"{loop:12s} seed {seed} {m:3s}: {len(alarms)} alarms in {rec.duration:g} s", flush=True)
+                print(f"{loop:12s} seed {seed} {m}: {len(alarms)} alarms in {rec.duration:g} s", flush=True)
     runs = pd.DataFrame(rows)
     summary = (runs.groupby(["loop", "method"], sort=False)
                .agg(records=("alarms", "size"), alarms=("alarms", "sum"), seconds=("duration_s", "sum"))

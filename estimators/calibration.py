@@ -62,21 +62,22 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     # thousands); the winner is then refitted at the fit's finer default (OE_STEP_LIMIT)
     coarse = default_substeps(record.dt, g) if len(candidates) > 1 else None
     fits = {}
-    start = None
+    start = state = None
     for h in candidates:  # each hold from the same start, no fallback: a poor fit is the answer
         try:
-            f = fit_output_error(record, g, model=model, hold=h, start=start, fallback=len(candidates) == 1,
-                                 max_nfev=60 if len(candidates) == 1 else 20, nsub=coarse)
+            f = fit_output_error(record, g, model=model, hold=h, start=start, start_state=state,
+                                 fallback=len(candidates) == 1, max_nfev=60 if len(candidates) == 1 else 20,
+                                 nsub=coarse)
         except EstimationError as exc:
             how[f"fit_{h}"] = str(exc)
             continue
         fits[h] = f
         if start is None:
-            start = f.params
+            start, state = f.params, f.x0
     h = max(fits.values(), key=lambda f: f.loglik).hold if fits else None
     if len(fits) > 1:  # the winner, at the fine step, to convergence (and the fallback if poor)
         try:
-            fits[h] = fit_output_error(record, g, model=model, hold=h, start=fits[h].params)
+            fits[h] = fit_output_error(record, g, model=model, hold=h, start=fits[h].params, start_state=fits[h].x0)
         except EstimationError as exc:
             how[f"fit_{h}"] = str(exc)
     if not fits:

@@ -283,9 +283,13 @@ def _grid_starts(cls: type[TissueModel], base: np.ndarray, delta: float = 1e-6) 
 def _lsq(prob: _Problem, th0: np.ndarray, max_nfev: int):
     lo, hi = prob.bounds()
     th0 = np.clip(th0, lo + 1e-9, hi - 1e-9)
+    # tolerances 1e-10: a step of 1e-10 in log p is 1e-6 of the best bound seen (~1e-4 relative), and
+    # a cost change of 1e-10 of the cost (~n/2) is ~1e-5 in log-likelihood on the longest records;
+    # at 1e-12 a fit restarted from a converged one (the calibration's) took 3-7 more simulations
+    # for a log-likelihood change of 1e-6, at 1e-10 it takes 2
     with np.errstate(all="ignore"):
         return scipy.optimize.least_squares(prob.residuals, th0, jac=prob.jacobian, bounds=(lo, hi), method="trf",
-                                            x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                                            x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
                                             max_nfev=max_nfev)
 
 
@@ -329,7 +333,7 @@ def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray) -> tuple[np.nd
 
 
 def fit_output_error(record: Record, gripper: GripperParams | None = None, *, model: str = "kelvin-voigt",
-                     hold: str = "cubic", sigma_theta=None, start=None, nsub: int | None = None,
+                     hold: str = "cubic", sigma_theta=None, start=None, start_state=None, nsub: int | None = None,
                      fit_initial_state: bool = True, max_nfev: int = 60, fallback: bool = True) -> OEFit:
     """Output-error fit of ``model`` to ``record`` (see the module docstring).
 
@@ -349,6 +353,10 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     start : array_like, optional
         First guess of the parameters (SI); by default a regression estimate (Kelvin-Voigt), with a
         coarse grid of starts when the first fit is poor.
+    start_state : array_like, optional
+        First guess of the initial jaw state (rad, rad/s[, the model's extra state]), e.g. the
+        calibration's fit's: from a fit's own state and parameters the fit converges in 1-2
+        simulations. By default from the first samples (a local polynomial fit).
     nsub : int, optional
         Integrator steps per sample (:func:`microgrip.integrate.default_substeps` at
         :data:`OE_STEP_LIMIT` by default).
@@ -385,6 +393,12 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         sigma = pair("oe: sigma_theta", sigma_theta, "rad, theta2 and theta4", positive=True)
         refine = False
     x0_guess = _initial_state(record, nx)
+    if start_state is not None:
+        guess = np.asarray(start_state, float).ravel()
+        if guess.shape != (nx,) or not np.isfinite(guess).all():
+            raise SettingError(f"oe: start_state must hold {nx} finite numbers (the {cls.model} jaw state), got "
+                               f"{np.shape(start_state)}")
+        x0_guess = guess
     if start is None:
         w = regression_start(record, g, hold) if cls.model == "kelvin-voigt" else None
         start = _positive_start(w if w is not None else [math.nan] * len(cls.param_names), cls)
@@ -532,11 +546,13 @@ class OutputError(BatchEstimator):
         sigma = s["sigma_theta"]
         if sigma is None and cal is not None and cal.initial is not None:
             sigma = cal.sigma_theta  # the calibration's own output-error fit: already the ML noise level
-        start = None
-        if cal is not None and cal.initial is not None and len(cal.initial) == len(self.param_names):
-            start = cal.initial
+        start = state = None
+        if cal is not None and cal.initial is not None and cal.model == s["model"]:
+            start = cal.initial  # the calibration's fit of this model (with its state: 1-2 simulations)
+            if cal.initial_state is not None and len(cal.initial_state) == 4 + model_class(s["model"]).n_extra:
+                state = cal.initial_state
         fit = fit_output_error(record, ctx.gripper, model=s["model"], hold=hold, sigma_theta=sigma, start=start,
-                               nsub=s["substeps"], fit_initial_state=s["fit_initial_state"])
+                               start_state=state, nsub=s["substeps"], fit_initial_state=s["fit_initial_state"])
         self._fit = fit
         n = record.n
         return BatchResult(np.tile(fit.params, (n, 1)), np.tile(fit.cov, (n, 1, 1)), fit.residual)
