@@ -6,7 +6,8 @@ the digital safe grip, ``--rate`` Hz, ``--duration`` s, ``--snr`` dB angle noise
 0..``--records``-1. Each record is calibrated for the Hunt-Crossley model (its output-error fit:
 the point at which the bound is evaluated), then run through ``hc-rls`` (default settings),
 ``hc-rls`` with the paper's linearisation and no weights (``linearisation=haddadi,
-weighting=none, growth=0``) and ``oe --model hunt-crossley``. Per record and method: the final
+weighting=none, growth=0``), ``oe --model hunt-crossley`` and the augmented filters with that
+model (``ekf``, ``ukf``: the online alternatives). Per record and method: the final
 estimate, |error| / CRLB and whether the truth lies within 2 reported sigma.
 
 Writes ``runs.csv`` and ``summary.csv`` (median |err| / CRLB and 2-sigma coverage per class, loop,
@@ -39,7 +40,9 @@ from microgrip.simulate import simulate
 CLASSES = ("fat", "cartilage")
 METHODS = {"hc-rls": ("hc-rls", {}),
            "hc-rls-haddadi": ("hc-rls", {"linearisation": "haddadi", "weighting": "none", "growth": 0.0}),
-           "oe": ("oe", {"model": "hunt-crossley"})}
+           "oe": ("oe", {"model": "hunt-crossley"}),
+           "ekf": ("ekf", {"model": "hunt-crossley"}),
+           "ukf": ("ukf", {"model": "hunt-crossley"})}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -192,7 +192,7 @@ def run(args) -> int:
         print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
     large = [p for p, sd in zip(names, stds, strict=True) if p in bias and abs(bias[p]) > 0.5 * sd]
     if large:
-        print(f"{method} is biased on this record (errors in variables; from replicas of its output-error fit): "
+        print(f"{method} is biased on this record (measured on replicas of its output-error fit): "
               + "; ".join(f"{p} by {bias[p]:.2g} {_UNITS.get(p, '')}".rstrip() for p in large)
               + ". Included in its +-; --method oe is unbiased")
     if detector is not None:
