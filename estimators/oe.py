@@ -45,7 +45,7 @@ from microgrip.validation import choice, integer, pair
 from .base import BatchEstimator, BatchResult, Context, register
 
 __all__ = ["OEFit", "fit_output_error", "OutputError", "LOG_BOUNDS", "regression_start", "hc_starts", "oe_substeps",
-           "typical_compression", "HC_EXPONENTS", "OE_STEP_LIMIT"]
+           "typical_compression", "matched_start", "HC_EXPONENTS", "OE_STEP_LIMIT"]
 
 #: omega_jaw h per integrator step of the fit (:func:`microgrip.integrate.default_substeps`: 2 steps
 #: per sample at 10 kHz, 10 at 2 kHz). Radau IIA's numerical damping of the lightly damped jaw modes
@@ -271,6 +271,18 @@ def hc_starts(p: np.ndarray, delta: float, exponents=HC_EXPONENTS) -> list[np.nd
     return [np.array([k * delta ** (n - m), b * delta ** (n - m), m]) for m in exponents if abs(m - n) > 0.05]
 
 
+def matched_start(model: str, c: float, k: float, delta: float) -> np.ndarray:
+    """A start of ``model`` with the force of the Kelvin-Voigt (c N s/m, k N/m) at the compression
+    ``delta`` (m): Hunt-Crossley n = 1.5, k delta^(n-1) = k_KV, b delta^n = c_KV; Zener with the
+    Maxwell arm as the dashpot below ~1 kHz (time constant c_m / k_m = 0.16 ms)."""
+    if model == "hunt-crossley":
+        n = 1.5
+        return np.array([k * delta ** (1.0 - n), c * delta ** (-n), n])
+    if model == "zener":
+        return np.array([k, c * 2 * math.pi * 1000.0, c])
+    return np.array([c, k])
+
+
 def _grid_starts(cls: type[TissueModel], base: np.ndarray, delta: float = 1e-6) -> list[np.ndarray]:
     """A coarse grid of starts over the plausible tissue range (used when the first fit is poor)."""
     if cls.model == "hunt-crossley":
@@ -400,7 +412,12 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
                                f"{np.shape(start_state)}")
         x0_guess = guess
     if start is None:
-        w = regression_start(record, g, hold) if cls.model == "kelvin-voigt" else None
+        # the Kelvin-Voigt regression, for another model matched in force at the record's compression
+        # (without it every Hunt-Crossley start but the grid's was arbitrary, and on 7 of 12 records
+        # of the recognition benchmark's classes the integrator failed at all of them)
+        w = regression_start(record, g, hold)
+        if w is not None and cls.model != "kelvin-voigt":
+            w = matched_start(cls.model, *w, typical_compression(record, g)) if np.all(w > 0) else None
         start = _positive_start(w if w is not None else [math.nan] * len(cls.param_names), cls)
     else:
         start = _positive_start(np.asarray(start, float).ravel(), cls)

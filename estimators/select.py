@@ -38,7 +38,7 @@ from microgrip.params import GripperParams
 from microgrip.records import Record
 from microgrip.tissue import MODELS, model_class
 
-from .oe import LOG_BOUNDS, OEFit, fit_output_error, typical_compression
+from .oe import LOG_BOUNDS, OEFit, fit_output_error, matched_start, typical_compression
 
 __all__ = ["select_model", "Selection", "MODEL_NAMES", "COLUMNS"]
 
@@ -69,12 +69,7 @@ def _start(model: str, kv: OEFit | None, record: Record, gripper: GripperParams)
     if kv is None or model == "kelvin-voigt":
         return None
     c, k = kv.params
-    if model == "hunt-crossley":
-        n = 1.5
-        d = _typical_compression(record, gripper)
-        return (k * d ** (1.0 - n), c * d ** (-n), n)
-    # Zener: the Maxwell arm as the dashpot below ~1 kHz (time constant c_m / k_m = 0.16 ms)
-    return (k, c * 2 * math.pi * 1000.0, c)
+    return tuple(matched_start(model, c, k, _typical_compression(record, gripper)))
 
 
 def _criteria(fit: OEFit) -> tuple[int, float, float]:

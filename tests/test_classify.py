@@ -66,3 +66,20 @@ def test_class_missing_from_the_library_is_unknown(fat_record):
         r = classify(rec, without_fat, hold=HOLD["closed"], at=np.array([rec.n - 1]))
     assert r.final[0] == "unknown"
     assert "outside every class" in r.reason[-1]
+
+
+@pytest.mark.parametrize("name, loop, seed", [("fat", "closed", 0), ("cartilage", "closed", 1)])
+def test_hunt_crossley_fit_without_a_start_covers_the_truth(name, loop, seed):
+    # what `microgrip estimate --model hunt-crossley` and the calibration do: no class prior, the
+    # start from the Kelvin-Voigt regression matched in force at the record's compression (before,
+    # an arbitrary start and the integrator failed at every start on these records)
+    from estimators.oe import fit_output_error
+
+    tissue = {c.label: c.tissue for c in library().classes}[name]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rec = record_of(tissue, loop, seed, 1.0, 10_000.0, f"{name}, {loop}, seed {seed}")
+        fit = fit_output_error(rec, hold=HOLD[loop], model="hunt-crossley")
+    truth = np.array([tissue.k, tissue.b, tissue.n])
+    sd = np.sqrt(np.diag(fit.cov))
+    assert np.all(np.abs(np.asarray(fit.params) - truth) < 3.0 * sd)
