@@ -1,7 +1,7 @@
 """Speed and accuracy of the augmented-state EKF and UKF, against baselines in the same process (CSV).
 
-Speed (``speed``): samples/s of ``run_batch`` (the compiled loop: Kelvin-Voigt, 10 kHz, one Radau
-step per sample) started from ``w0`` (the filter alone) and from the record (with the initial
+Speed (``speed``): samples/s of ``run_batch`` (the compiled loop: Kelvin-Voigt, 10 kHz, the default
+step: 2 Radau steps per sample) started from ``w0`` (the filter alone) and from the record (with the initial
 output-error window), and of ``update()`` per sample; baselines in the same process: filterpy's
 ``KalmanFilter`` loop (2 states, ``predict(); update(z)``, the reference of
 ``benchmarks/bench_estimators.py``) and the compiled plain simulation (``integrate.record_core``,
