@@ -89,3 +89,23 @@ def test_estimate_model_refusals_come_before_any_work(tmp_path, capsys, argv, ne
     assert main(["estimate", str(missing), *argv, "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert needle in err and len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_identifiability_verdict_is_the_records_not_the_methods(tmp_path, capsys):
+    # hc-rls's b on this record is ~30x low (its linearisation; the audit puts that into its +-):
+    # the bound relative to *its* b would call b unidentifiable (~330 %), relative to the record's
+    # own fit (the calibration's, where the bound is evaluated) it is ~10 %: b is identifiable
+    sim = tmp_path / "hc.csv"
+    assert main(["simulate", "--model", "hunt-crossley", "--param", "k=0.2", "--param", "b=50", "--param", "n=1.5",
+                 "--duration", "1", "--snr-db", "40", "--quiet", "--out", str(sim)]) == 0
+    capsys.readouterr()
+    est = tmp_path / "est.csv"
+    assert main(["estimate", str(sim), "--model", "hunt-crossley", "--method", "hc-rls", "--out", str(est)]) == 0
+    out = capsys.readouterr().out
+    import json
+
+    side = json.loads(est.with_suffix(".json").read_text())
+    assert side["estimate"]["b"] < 0.2 * 50            # the method's biased b ...
+    assert side["identifiable"]["b"]                   # ... does not make the record's b unidentifiable
+    assert "b not identifiable" not in out
+    assert side["crlb"]["b"] / 50 < 0.25

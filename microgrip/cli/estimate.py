@@ -148,7 +148,13 @@ def run(args) -> int:
     if not np.all(np.isfinite(values[estimated])) or np.any(np.abs(values[estimated]) > 1e30):
         raise DivergedError(f"{method} diverged on {args.data}: its final estimate is not finite; nothing written "
                             "(the default method, oe, is the robust reference)")
-    unknown = verdicts([p for p, e in zip(names, estimated, strict=True) if e], values[estimated], crlb[estimated])
+    # relative to the record's own best estimate (the calibration's output-error fit, where the bound
+    # is evaluated) when it is of this model: whether the record determines p is the record's
+    # property, not the method's (a biased estimate would otherwise move the verdict)
+    ref = values
+    if cal.initial is not None and cal.model == model and len(cal.initial) == len(names):
+        ref = np.asarray(cal.initial, float)
+    unknown = verdicts([p for p, e in zip(names, estimated, strict=True) if e], ref[estimated], crlb[estimated])
     if unknown and len(unknown) == int(estimated.sum()):
         bounds = ", ".join(f"{p} +-{_fmt_pct(r)}" for p, r in unknown.items())
         raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record (1-sigma bounds "
