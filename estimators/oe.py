@@ -192,6 +192,11 @@ class _Problem:
         if self.fit_x0:
             cols.append(s[:, :2, : self.nx] * self.sc[None, None, :])
         jac = np.concatenate(cols, axis=2) / self.sigma[None, :, None]
+        if not np.isfinite(jac).all():
+            # the sensitivities overflowed at this point (a start far off in a stiff corner): this
+            # start fails, cleanly (least_squares would end in its SVD with a ValueError)
+            raise SolverError(f"{self.rec.source}: the output-error sensitivities are not finite at "
+                              f"{self.cls.model} parameters {np.exp(th[: self.np])}")
         return -jac.reshape(-1, jac.shape[2])
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -300,9 +305,19 @@ def _lsq(prob: _Problem, th0: np.ndarray, max_nfev: int):
     # at 1e-12 a fit restarted from a converged one (the calibration's) took 3-7 more simulations
     # for a log-likelihood change of 1e-6, at 1e-10 it takes 2
     with np.errstate(all="ignore"):
-        return scipy.optimize.least_squares(prob.residuals, th0, jac=prob.jacobian, bounds=(lo, hi), method="trf",
-                                            x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
-                                            max_nfev=max_nfev)
+        try:
+            return scipy.optimize.least_squares(prob.residuals, th0, jac=prob.jacobian, bounds=(lo, hi),
+                                                method="trf", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
+                                                max_nfev=max_nfev)
+        except ValueError as exc:
+            # "Residuals are not finite in the initial point", or its SVD's "array must not contain
+            # infs or NaNs" (a Jacobian column that vanished or overflowed: x_scale='jac' divides by
+            # its norm): this start fails, cleanly, and the fit's other starts go on
+            msg = str(exc)
+            if "finite" not in msg and "NaN" not in msg:
+                raise
+            raise SolverError(f"{prob.rec.source}: the output-error iteration met a non-finite residual or "
+                              f"Jacobian ({msg})") from exc
 
 
 def _newey_west(g: np.ndarray, lag: int) -> np.ndarray:

@@ -83,3 +83,17 @@ def test_hunt_crossley_fit_without_a_start_covers_the_truth(name, loop, seed):
     truth = np.array([tissue.k, tissue.b, tissue.n])
     sd = np.sqrt(np.diag(fit.cov))
     assert np.all(np.abs(np.asarray(fit.params) - truth) < 3.0 * sd)
+
+
+def test_a_start_whose_jacobian_is_not_finite_fails_alone_not_the_record():
+    # benchmarks/bench_recognition.py --seed 0, record 86 (cartilage, closed loop): one of the
+    # classifier's starts met a Jacobian least_squares could not scale (its SVD raised ValueError:
+    # "array must not contain infs or NaNs"), which ended the whole benchmark in a traceback; that
+    # start now fails as a SolverError and the other starts classify the record
+    tissue = HuntCrossley(k=675.9063592192387, b=27366845.476552837, n=1.4874773947223194)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rec = record_of(tissue, "closed", 86, 1.0, 4000.0, "cartilage, closed loop, seed 86")
+        r = classify(rec, library(), hold=HOLD["closed"], at=np.array([rec.n - 1]))
+    label, p = r.final
+    assert label == "cartilage" and p > 0.9
