@@ -93,6 +93,13 @@ class Context:
         whole record (:func:`estimators.runner.run` gives it): state estimators with the
         ``cubic`` hold use it in place of the causal cubic for the samples it covers. ``None``
         online (a filter fed sample by sample cannot look ahead).
+    regression_noise : tuple of float, optional
+        The white-noise variance equivalent to the residuals of each regression row the estimator
+        consumes, in the order of its ``joints``, in the rows' units squared ((N m)^2 for torque
+        rows, N^2 for force rows): :func:`microgrip.regressors.effective_noise_variance` of the
+        record's regression at the calibration's fit, which :func:`estimators.runner.run` gives
+        regression estimators. The weights of a Kalman filter's rows (``kf``'s ``r``). ``None``
+        online (the level is then learnt from the data as they arrive).
     """
 
     gripper: GripperParams
@@ -100,6 +107,7 @@ class Context:
     theta0: tuple[float, float] = (0.0, 0.0)
     calibration: Calibration | None = None
     smooth_torque: SmoothTorque | None = field(default=None, compare=False, repr=False)
+    regression_noise: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.gripper, GripperParams):
@@ -116,6 +124,13 @@ class Context:
             if abs(self.smooth_torque.dt - self.dt) > 1e-9 * self.dt:
                 raise SettingError(f"Context.smooth_torque's step ({self.smooth_torque.dt:g} s) is not the "
                                    f"context's dt ({self.dt:g} s): build it from the same record")
+        if self.regression_noise is not None:
+            r = np.atleast_1d(np.asarray(self.regression_noise, dtype=object))
+            if r.ndim != 1 or not 1 <= r.size <= 2:
+                raise SettingError(f"Context.regression_noise must be one variance per regression row (1 or 2), "
+                                   f"got {show(self.regression_noise)}")
+            vals = tuple(float(number("Context.regression_noise", v, positive=True)) for v in r)
+            object.__setattr__(self, "regression_noise", vals)
 
     def need_calibration(self, owner: str, setting: str):
         """The calibration, or a SettingError saying that ``setting`` must be given."""

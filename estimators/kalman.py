@@ -17,7 +17,11 @@ of ~1e-10, so it runs in scaled units: parameters ``theta = w / sqrt(p0)`` (P0 =
 each measurement row divided by its noise standard deviation ``sqrt(r_i)`` (R = I). Both are
 exact changes of variables, so the answer is that of the unscaled filter.
 
-Noise level (``r=None``, the default): each row's measurement variance is estimated from the data
+Noise level (``r=None``, the default): offline (:func:`estimators.runner.run`, the CLI, the
+harness) each row is weighted by the record's own level, ``Context.regression_noise``: the
+white-noise variance equivalent to that row's residuals over the whole record
+(:func:`estimators.runner.regression_noise`), fixed from the first sample. Online (``update()``
+without it, the python-control block) each row's measurement variance is estimated from the data
 as it arrives, the long-run (Newey-West, Bartlett) variance of that row's a posteriori residuals
 ``y - phi^T w_t`` since the start, over the same bandwidth as the honest covariance. That is the
 white-noise level equivalent to the correlated residuals of a smoothed, differentiated
@@ -25,7 +29,11 @@ regression (their variance spread over the correlation length), so it weights th
 ``joints='both'`` against each other (joint 1's noise is ~20 times joint 2's at the same SNR)
 and the data against ``q`` the way a calibrated r would. Until a row has ``bandwidth + 1``
 residuals its r is 1 (N m)^2, the paper's unit variance: those first samples then weigh ~1e-30 of
-the later ones and are in effect discarded (a fraction ``bandwidth / n`` of the record).
+the later ones and are in effect discarded (a fraction ``bandwidth / n`` of the record). That
+online level is fragile: the first residuals after an overfitted start are tiny, the samples they
+weight dominate the rest of the record, and a wrong start can stay with a tight sigma (1 run in
+240 of ``bench_fidelity``'s 10-seed grid, c = -5.2e-8 +- 1.6e-9 N s/m for a true 8.4e-11), which
+is why the offline runs use the record's level.
 
 Covariance (``covariance='hac'``, the default): the honest covariance of
 :mod:`estimators.rls`. With ``q = 0`` the filter is weighted least squares and this is the
@@ -252,7 +260,8 @@ class KalmanRLS(RegressionEstimator):
     r : float or tuple of float, optional
         Measurement-noise variance of y, (N m)^2: one value for every row, or one per row in the
         order of ``joints`` ('both': joint 1, joint 2). ``None`` (default): estimated from the
-        data, each row's long-run residual variance (module docstring). 1.0 is the paper's unit
+        record (``Context.regression_noise``, which :func:`estimators.runner.run` gives) or, online,
+        from each row's long-run residual variance as it arrives (module docstring). 1.0 is the paper's unit
         variance, for which the filter equals RLS with lam = 1.
     p0 : float
         Initial covariance ``P0 = p0 I`` of (c, k), SI units squared, in (0, 1e200]: the prior
@@ -320,7 +329,15 @@ class KalmanRLS(RegressionEstimator):
         self._w_scale = math.sqrt(s["p0"])
         L = bandwidth_for(s["bandwidth"], context)
         self._L = L
-        if s["r"] is None:
+        if s["r"] is None and context.regression_noise is not None:
+            if len(context.regression_noise) != m:
+                raise EstimatorError(f"KalmanRLS(joints={s['joints']!r}) consumes {m} regression row(s), but "
+                                     f"Context.regression_noise gives {len(context.regression_noise)} levels: "
+                                     "build it from this estimator's rows (estimators.runner.regression_noise)")
+            # offline: the record's own level, fixed (Context.regression_noise; module docstring)
+            self._r = np.array(context.regression_noise, dtype=float)
+            self._lrv = None
+        elif s["r"] is None:
             self._r = np.ones(m)
             self._lrv = np.zeros((m, 3))
             self._lrv_ring = np.zeros((m, L))

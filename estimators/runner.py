@@ -10,6 +10,8 @@ torques for a :class:`~estimators.base.StateEstimator`, the whole record for a
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pandas as pd
 
@@ -18,17 +20,53 @@ from microgrip.errors import SettingError
 from microgrip.params import GripperParams
 from microgrip.reconstruct import SmoothTorque
 from microgrip.records import Record
-from microgrip.regressors import Differentiator, build_regression
+from microgrip.regressors import Differentiator, Regression, build_regression, effective_noise_variance
 from microgrip.validation import show
 
 from .base import BatchEstimator, BatchResult, Context, Estimator, RegressionEstimator, StateEstimator
 from .detect import Detector
+from .rls import default_bandwidth
 
-__all__ = ["run", "history_frame"]
+__all__ = ["run", "history_frame", "regression_noise"]
 
 
 def _residual_names(m: int) -> list[str]:
     return ["residual"] if m == 1 else [f"residual_{i + 1}" for i in range(m)]
+
+
+#: Segments of the record the regression noise level is the median over (each row fitted on its own
+#: in each): a level at one fit of the whole record would carry the misfit of a tissue that changes.
+NOISE_SEGMENTS = 8
+
+
+def regression_noise(reg: Regression, dt: float) -> tuple[float, ...] | None:
+    """The white-noise variance equivalent to each row's residuals (``Context.regression_noise``).
+
+    Per row, the median over :data:`NOISE_SEGMENTS` consecutive segments of the record of
+    :func:`~microgrip.regressors.effective_noise_variance` (each segment's own least-squares fit,
+    the honest covariance's Newey-West bandwidth): the level a filter's rows should be weighted by.
+    Learnt from the filter's own residuals as they arrive instead, the first residuals after an
+    overfitted start are tiny, the rows they weight dominate for good, and a wrong start stays
+    (``kf`` at 2 kHz, 40 dB: c = -5.2e-8 +- 1.6e-9 N s/m for a true 8.4e-11,
+    ``tests/test_kalman.py``). Segments, not one fit of the whole record: a record whose tissue
+    changes (``--detect-changes``) would put the misfit into the level, more into the row the
+    change moves more, and weight the rows wrongly after the change. None where the record
+    cannot give a level (segments shorter than 10 bandwidths, noise-free rows): the estimator
+    then learns it.
+    """
+    lag = default_bandwidth(dt)
+    n = len(reg.y)
+    k = min(NOISE_SEGMENTS, n // (10 * (lag + 1)))
+    if k < 1 or not (np.isfinite(reg.y).all() and np.isfinite(reg.phi).all()):
+        return None
+    edges = np.linspace(0, n, k + 1).astype(int)
+    r = np.median([effective_noise_variance(reg.y[a:b], reg.phi[a:b], max_lag=lag)
+                   for a, b in zip(edges[:-1], edges[1:], strict=True)], axis=0)
+    # a noise-free record's rows fit to round-off: no level to weight by
+    scale = np.mean(reg.y * reg.y, axis=0)
+    if not (np.isfinite(r).all() and (r > 1e-20 * scale).all()):
+        return None
+    return tuple(float(v) for v in r)
 
 
 def history_frame(t: np.ndarray, names: tuple[str, ...], res: BatchResult, attrs: dict | None = None) -> pd.DataFrame:
@@ -122,15 +160,18 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
                       calibration=calibration, smooth_torque=smooth)
     attrs = {"estimator": estimator.name or type(estimator).__name__, "settings": repr(estimator.settings),
              "kind": estimator.kind, "calibration": calibration.to_dict()}
-    estimator.reset(context)
-    alarms = None
-    guard = 0
+    reg = None
     if isinstance(estimator, RegressionEstimator):
         # the caller's filter, else the one the estimator declares (None: the default), and the
         # rows it declares (torque: paper eqs 7-8; force: divided by the lever arms)
         diff = differentiator if differentiator is not None else estimator.differentiator
         reg = build_regression(record, g, joints=estimator.joints, derivatives=derivatives,
                                differentiator=diff, hold=calibration.hold, rows=estimator.rows)
+        context = replace(context, regression_noise=regression_noise(reg, record.dt))
+    estimator.reset(context)
+    alarms = None
+    guard = 0
+    if reg is not None:
         attrs.update(joints=estimator.joints, derivatives=derivatives)
         args = (reg.y, reg.phi)
         t, index = reg.t, reg.index

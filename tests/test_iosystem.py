@@ -12,14 +12,14 @@ import pytest
 from estimators import create, iosystem
 from estimators.base import Context
 from estimators.iosystem import estimating_loop
-from estimators.runner import run
+from estimators.runner import history_frame, run
 from microgrip.calibrate import Calibration
 from microgrip.controller import SafeGrip
 from microgrip.errors import SettingError
 from microgrip.measure import ChannelNoise, Noise
 from microgrip.params import GripperParams, Tissue
 from microgrip.records import record_from_frame
-from microgrip.regressors import Differentiator
+from microgrip.regressors import Differentiator, build_regression
 from microgrip.simulate import simulate
 
 DT = 1e-4
@@ -45,8 +45,12 @@ def _record_dt(n: int) -> float:
 
 
 #: Estimators and settings of the equality tests: window short enough to slide (and to rebuild its
-#: sums) within the records here.
-SETTINGS = {"rls": {}, "kf": {}, "ng": {}, "gradient": {}, "window": {"length": 150, "recompute": 64}}
+#: sums) within the records here; kf weighted by a given noise level (of the order of these records'),
+#: as run() weights it by the record's own (Context.regression_noise), which a block fed sample by
+#: sample cannot know: the block's learnt level is checked against the estimator's own online loop
+#: (test_block_on_a_record_gives_runner_estimates_over_thousands_of_samples).
+SETTINGS = {"rls": {}, "kf": {"r": (6e-28, 1.2e-27)}, "ng": {}, "gradient": {},
+            "window": {"length": 150, "recompute": 64}}
 
 
 def _loop_and_run(name: str, n: int, seed: int, settings: dict | None = None):
@@ -141,15 +145,26 @@ def long_record():
     return rec
 
 
+def _online(name: str, settings: dict, rec) -> pd.DataFrame:
+    """The estimator's own history on ``rec`` fed as a block is, without the record's noise level
+    that run() gives it (Context.regression_noise)."""
+    est = create(name, **settings)
+    est.reset(Context(gripper=GripperParams(), dt=rec.dt, theta0=tuple(rec.theta[0]), calibration=CAL))
+    reg = build_regression(rec, GripperParams(), joints=est.joints, hold=CAL.hold)
+    return history_frame(reg.t, est.param_names, est.run_batch(reg.y, reg.phi))
+
+
 @pytest.mark.parametrize("name", ["kf", "window"])
 def test_block_on_a_record_gives_runner_estimates_over_thousands_of_samples(name, long_record):
-    # kf's estimated noise level starts at sample L + 1 (~108): the block follows run() through it and
-    # ~2300 samples beyond; window's default length does not slide here, a 500-sample one does
+    # kf learning its noise level (from sample L + 1, ~108): the block follows the online filter
+    # through it and ~2300 samples beyond; window's default length does not slide here, a 500-sample
+    # one does
     rec = long_record
     settings = {"length": 500} if name == "window" else {}
     block = iosystem(create(name, **settings), rec.dt, calibration=CAL, theta0=tuple(rec.theta[0]))
     resp = ct.input_output_response(block, rec.t, np.column_stack([rec.theta, rec.tau]).T, block.x0)
-    hist = run(create(name, **settings), rec, calibration=CAL, bound=False, audit=False)
+    hist = (_online(name, settings, rec) if name == "kf"
+            else run(create(name, **settings), rec, calibration=CAL, bound=False, audit=False))
     out = pd.DataFrame(resp.outputs.T, columns=resp.output_labels)
     for col in ("c", "k", "c_std", "k_std"):
         blk, ref = _aligned(block, out, hist, col)

@@ -7,7 +7,7 @@ from conftest import record
 from estimators import Context, EstimatorError
 from estimators.kalman import KalmanRLS
 from estimators.rls import ForgettingFactorRLS
-from estimators.runner import run
+from estimators.runner import regression_noise, run
 from microgrip.controller import OpenLoop
 from microgrip.measure import Noise
 from microgrip.params import GripperParams, Tissue, paper_case
@@ -130,6 +130,26 @@ def test_estimated_r_weights_the_noisier_joint_down(noisy):
         assert equal[f"{p}_std"] > 1.5 * both[f"{p}_std"]
 
 
+def test_offline_weights_are_the_records_noise_level_not_an_overfitted_start():
+    # paper sample 3 at 2 kHz, 40 dB (bench_fidelity's open-loop record, seed 0): learning r from
+    # its own residuals, the filter's first few dozen samples (r ~1e-24 from an overfitted start)
+    # outweighed the rest and kept c = -5.2e-8 +- 1.6e-9 N s/m for a true 8.4e-11 (z = -32). run()
+    # weights each row by the record's level (Context.regression_noise) from the first sample.
+    from estimators.calibration import calibrate
+
+    tissue = paper_case(3)
+    ctrl = OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10, seed=0))
+    rec = record(simulate(tissue, ctrl, duration=1.0, rate=2000.0, noise=Noise.angles(40.0, seed=2408827762)))
+    cal = calibrate(rec)
+    kf = KalmanRLS()
+    last = run(kf, rec, calibration=cal, audit=False).iloc[-1]
+    reg = build_regression(rec, joints="both", hold=cal.hold)
+    np.testing.assert_array_equal(kf.noise_variance, regression_noise(reg, rec.dt))
+    for p, true in (("c", tissue.c), ("k", tissue.k)):
+        assert abs(last[p] - true) <= 3 * last[f"{p}_std"], p
+        assert last[f"{p}_std"] >= last[f"{p}_crlb"]
+
+
 def test_compiled_kernel_is_filterpys_update():
     # the kernel run by update()/run_batch() against filterpy's own predict()/update()
     from filterpy.kalman import KalmanFilter
@@ -205,3 +225,17 @@ def test_reopen_restarts_the_estimated_noise_level(noisy):
 def test_reopen_needs_reset():
     with pytest.raises(EstimatorError, match="reset"):
         KalmanRLS().reopen()
+
+
+@pytest.mark.parametrize("bad", [(0.0,), (-1e-24, 1e-28), (float("nan"),), (1e-24, 1e-28, 1e-28), ("1e-24",), ()])
+def test_bad_regression_noise_is_one_setting_error(bad):
+    with pytest.raises(EstimatorError, match="Context.regression_noise"):
+        Context(GripperParams(), 1e-4, regression_noise=bad)
+
+
+def test_a_noise_level_of_other_rows_is_refused():
+    kf = KalmanRLS(joints="2")
+    with pytest.raises(EstimatorError, match="consumes 1 regression row"):
+        kf.reset(Context(GripperParams(), 1e-4, regression_noise=(1e-24, 1e-28)))
+    kf.reset(Context(GripperParams(), 1e-4, regression_noise=(1e-28,)))
+    np.testing.assert_array_equal(kf.noise_variance, [1e-28])
