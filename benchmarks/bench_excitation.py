@@ -78,7 +78,7 @@ def realise(tissue, controller, sigma, duration, rate, hold, seed):
 
 def open_loop_row(i, tissue, args, limits):
     t0 = time.perf_counter()
-    d = design_excitation(tissue, duration=args.duration, rate=args.rate, limits=limits)
+    d = design_excitation(tissue, duration=args.duration, rate=args.rate, limits=limits, criterion=args.criterion)
     row = {"i": i, "c": tissue.c, "k": tissue.k, "design_s": time.perf_counter() - t0,
            "tones": " ".join(f"{f:.4g}" for f in d.frequencies), "offset": d.offset,
            "sigma2": d.sigma_theta[0], "sigma4": d.sigma_theta[1], "default_scale": d.default_scale}
@@ -112,7 +112,8 @@ def grip_row(i, tissue, args, limits):
     t0 = time.perf_counter()
     row = {"i": i, "c": tissue.c, "k": tissue.k}
     try:
-        d = design_excitation(tissue, duration=args.duration, rate=args.rate, limits=limits, controller="safe-grip")
+        d = design_excitation(tissue, duration=args.duration, rate=args.rate, limits=limits, controller="safe-grip",
+                                  criterion=args.criterion)
     except MicrogripError as exc:
         row["status"] = str(exc)[:160]
         return row
@@ -200,6 +201,8 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=10_000.0)
     p.add_argument("--grip", type=int, default=0, help="also this many tissues under the safe grip")
     p.add_argument("--allow-tension", action="store_true", help="design without the contact bound")
+    p.add_argument("--criterion", choices=("d", "a"), default="d",
+                   help="design criterion: d (det, default) or a (sum of squared relative bounds)")
     p.add_argument("--no-realised", dest="realised", action="store_false", help="predicted bounds only")
     p.add_argument("--out", default="bench_excitation.csv")
     args = p.parse_args(argv)

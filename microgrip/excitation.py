@@ -67,7 +67,7 @@ from .params import GripperParams
 from .records import angle_limit, min_rate, torque_limit
 from .signals import Multisine, Replay, Signal
 from .tissue import TissueModel
-from .validation import flag, integer, number, pair, show
+from .validation import choice, flag, integer, number, pair, show
 
 __all__ = [
     "DEFAULT_INPUT",
@@ -504,6 +504,70 @@ def d_optimal(M, F0=None, *, iterations: int = 3000, tol: float = 1e-6, weights=
     return w, np.array(hist)
 
 
+def a_optimal(M, F0=None, *, iterations: int = 3000, tol: float = 1e-6, weights=None):
+    """A-optimal weights of the candidates ``M`` (K, p, p) on the simplex: min tr((F0 + sum w_i M_i)^-1).
+
+    With ``M`` the information on log parameters, the trace is the sum of the parameters'
+    squared relative errors: the design that serves every parameter, where D-optimality (the
+    volume of the confidence ellipsoid) is content to make one parameter very precise and leave
+    the other as it was. The multiplicative algorithm ``w_i <- w_i (g_i / sum_j w_j g_j)^(1/2)``,
+    ``g_i = tr(F^-1 M_i F^-1)`` (Silvey, Titterington and Torsney 1978; monotone for A-optimality
+    with the exponent 1/2, Yu 2010), with the step-halving safeguard of :func:`d_optimal` for
+    the prior term F0. Stops at the equivalence gap ``tol`` (relative) or after ``iterations``.
+
+    Returns
+    -------
+    (weights (K,), history): ``history`` holds -log tr(F^-1) at the start and after every step
+    (internally scaled units: differences are meaningful); it never decreases.
+    """
+    M = np.asarray(M, float)
+    K, q, _ = M.shape
+    F0 = np.zeros((q, q)) if F0 is None else np.asarray(F0, float)
+    # scale as d_optimal does; the trace then weighs parameter a by 1 / d_a^2 (F = D F_s D)
+    d = np.sqrt(np.maximum(np.einsum("kaa->a", M) / K + np.diag(F0), 1e-300))
+    Ms = M / np.outer(d, d)[None]
+    F0s = F0 / np.outer(d, d)
+    Wt = np.diag(1.0 / d ** 2)
+    w = np.full(K, 1.0 / K) if weights is None else np.asarray(weights, float) / np.sum(weights)
+
+    def crit(F):
+        try:
+            inv = np.linalg.inv(F)
+        except np.linalg.LinAlgError:
+            return -math.inf, None
+        tr = float(np.trace(Wt @ inv))
+        if not (tr > 0 and math.isfinite(tr)) or np.linalg.eigvalsh(F)[0] <= 0:
+            return -math.inf, None
+        return -math.log(tr), inv
+
+    F = F0s + np.einsum("k,kab->ab", w, Ms)
+    cur, inv = crit(F)
+    hist = [cur]
+    for _ in range(iterations):
+        if inv is None:
+            break
+        G = inv @ Wt @ inv
+        gk = np.einsum("ab,kba->k", G, Ms)
+        mean = float(w @ gk)
+        if not mean > 0 or gk.max() <= mean * (1.0 + tol):
+            break
+        target = w * np.sqrt(np.maximum(gk, 0.0) / mean)
+        target /= target.sum()
+        t = 1.0
+        while True:
+            wn = w + t * (target - w)
+            Fn = F0s + np.einsum("k,kab->ab", wn, Ms)
+            new, inv_n = crit(Fn)
+            if new >= cur or t < 1e-8:
+                break
+            t *= 0.5
+        if new < cur:
+            break
+        w, F, cur, inv = wn, Fn, new, inv_n
+        hist.append(cur)
+    return w, np.array(hist)
+
+
 def _logdet_flat(F: np.ndarray, q: int) -> float:
     """log det of the flattened symmetric (q, q) matrix F (-inf unless positive definite)."""
     if q == 2:
@@ -523,6 +587,25 @@ def _inv_flat(F: np.ndarray, q: int):
         return np.linalg.inv(F.reshape(q, q)).ravel()
     except np.linalg.LinAlgError:
         return None
+
+
+#: Design criteria (:func:`design_excitation`'s ``criterion``).
+CRITERIA = ("d", "a")
+_SOLVERS = {"d": d_optimal, "a": a_optimal}
+
+
+def _score(F: np.ndarray, criterion: str) -> float:
+    """The criterion's value of the information ``F`` on log parameters (larger is better): log det
+    ('d') or -log of the sum of the squared relative bounds ('a')."""
+    if criterion == "d":
+        return _logdet(F)
+    try:
+        if np.linalg.eigvalsh(F)[0] <= 0:
+            return -math.inf
+        tr = float(np.trace(np.linalg.inv(F)))
+    except np.linalg.LinAlgError:
+        return -math.inf
+    return -math.log(tr) if tr > 0 and math.isfinite(tr) else -math.inf
 
 
 def _merge(freqs, w, rel: float = 0.08, floor: float = 1e-3):
@@ -985,7 +1068,7 @@ def _grid(duration: float, rate: float, gripper: GripperParams, n: int = 320) ->
 
 @dataclass(frozen=True)
 class _Candidate:
-    logdet: float
+    score: float  # the criterion's value, larger is better (_score)
     info: FrequencyInformation
     keep: np.ndarray
     amps: np.ndarray
@@ -1008,7 +1091,7 @@ def _room(info: FrequencyInformation, limits: Limits, g, grip: bool):
 
 
 def _design_at(info: FrequencyInformation, limits: Limits, g, t_eval: np.ndarray, max_tones: int, seed: int,
-               grip: bool, optimise: bool) -> _Candidate | None:
+               grip: bool, optimise: bool, criterion: str = "d") -> _Candidate | None:
     """Best dither at one operating point (its static information included), or None if the operating
     point leaves no room. ``optimise``: full phase optimisation (else Schroeder/zero phases)."""
     lo, hi = _room(info, limits, g, grip)
@@ -1021,13 +1104,14 @@ def _design_at(info: FrequencyInformation, limits: Limits, g, t_eval: np.ndarray
     for alpha in _mixes():
         cost = np.maximum(H2 @ alpha, 1e-300)
         Mt = info.M / cost[:, None, None]
-        w, _ = d_optimal(Mt, F0, tol=SEARCH_TOL, iterations=SEARCH_ITERATIONS)
+        solve = _SOLVERS[criterion]
+        w, _ = solve(Mt, F0, tol=SEARCH_TOL, iterations=SEARCH_ITERATIONS)
         keep, wk = _merge(info.freqs, w)
         if len(keep) > max_tones:
             order = np.argsort(wk)[::-1][:max_tones]
             keep, wk = keep[order], wk[order] / wk[order].sum()
         if len(keep) > 1:
-            wk, _ = d_optimal(Mt[keep], F0, weights=wk)
+            wk, _ = solve(Mt[keep], F0, weights=wk)
             big = wk >= 1e-4 * wk.max()  # tones below 1 % of the largest amplitude carry nothing
             keep, wk = keep[big], wk[big] / wk[big].sum()
         order = np.argsort(info.freqs[keep])
@@ -1036,8 +1120,8 @@ def _design_at(info: FrequencyInformation, limits: Limits, g, t_eval: np.ndarray
         ph, ratio = crest_phases(info.freqs[keep], amps, info.H[keep].T, lo, hi, t_eval, seed=seed, starts=4,
                                  optimise=optimise)
         cand = _Candidate(0.0, info, keep, amps / ratio, ph, alpha)
-        cand = replace(cand, logdet=_logdet(cand.per_sample()))
-        if best is None or cand.logdet > best.logdet:
+        cand = replace(cand, score=_score(cand.per_sample(), criterion))
+        if best is None or cand.score > best.score:
             best = cand
     return best
 
@@ -1098,7 +1182,7 @@ def _check_offset(tissue, g, limits, off):
                            f"turns a jaw by {np.max(np.abs(y[2:])):.3g} rad, beyond theta_max = {hi[2]:.3g} rad")
 
 
-def _search_offset(tissue, g, freqs, sigma, limits, t_eval, max_tones, seed, n_grid, fixed, rate):
+def _search_offset(tissue, g, freqs, sigma, limits, t_eval, max_tones, seed, n_grid, fixed, rate, criterion):
     """Best candidate over the offsets: a grid over the feasible closing range, then golden section
     between the best grid point's neighbours. The search estimates the crest factor with Schroeder
     phases; the phases of the winner are optimised afterwards."""
@@ -1114,9 +1198,9 @@ def _search_offset(tissue, g, freqs, sigma, limits, t_eval, max_tones, seed, n_g
         tau0 = float(tau0)
         if tau0 not in cache:
             info = frequency_information(tissue, freqs, sigma, tau0=tau0, gripper=g, rate=rate)
-            cache[tau0] = _design_at(info, limits, g, t_eval, max_tones, seed, False, False)
+            cache[tau0] = _design_at(info, limits, g, t_eval, max_tones, seed, False, False, criterion)
         c = cache[tau0]
-        return -math.inf if c is None else c.logdet
+        return -math.inf if c is None else c.score
 
     vals = [val(x) for x in grid]
     if not np.isfinite(max(vals)):
@@ -1134,13 +1218,13 @@ def _search_offset(tissue, g, freqs, sigma, limits, t_eval, max_tones, seed, n_g
             else:
                 lo, x1 = x1, x2
                 x2 = lo + phi * (hi - lo)
-    return max((c for c in cache.values() if c is not None), key=lambda c: c.logdet)
+    return max((c for c in cache.values() if c is not None), key=lambda c: c.score)
 
 
 def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_000.0, limits: Limits | None = None,
                       controller=None, sigma_theta=None, gripper: GripperParams | None = None,
                       offset: float | None = None, max_tones: int = 6, ramp: float | None = None,
-                      offsets: int = 8, seed: int = 0, compare: bool = True) -> ExcitationDesign:
+                      offsets: int = 8, seed: int = 0, compare: bool = True, criterion: str = "d") -> ExcitationDesign:
     """Design the D-optimal dither for ``tissue`` (the prior guess); see the module docstring.
 
     Parameters
@@ -1168,6 +1252,10 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
         Seed of the random phase starts.
     compare : bool
         Also compute the default's bounds (as it is and scaled to the limits).
+    criterion : {'d', 'a'}
+        What the design maximises: 'd' the determinant of the Fisher information (the volume of
+        the confidence region), 'a' minus the sum of the parameters' squared relative bounds
+        (:func:`a_optimal`: no parameter is left behind).
 
     Raises
     ------
@@ -1180,6 +1268,7 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     limits = Limits() if limits is None else limits
     duration, rate = _check_settings(tissue, duration, rate, g, limits)
     max_tones = integer("design-excitation: max_tones", max_tones, lo=1, hi=40)
+    criterion = choice("design-excitation: criterion", criterion, CRITERIA)
     offsets = integer("design-excitation: offsets", offsets, lo=1, hi=100)
     if controller is None or controller == "open-loop":
         grip, mode = None, "open-loop"
@@ -1208,7 +1297,8 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
         _check_offset(tissue, g, limits, offset)
 
     if grip is None:
-        best = _search_offset(tissue, g, freqs, sigma, limits, t_search, max_tones, seed, offsets, offset, rate)
+        best = _search_offset(tissue, g, freqs, sigma, limits, t_search, max_tones, seed, offsets, offset, rate,
+                              criterion)
     else:
         x_op, tau_ss = grip_point(tissue, grip.th4_ref, g)
         y = np.array([tau_ss, float(deformation_gp_core(float(x_op[0]), float(x_op[1]), g.as_array())[0]),
@@ -1220,7 +1310,7 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
                                f"theta2 = {y[2]:.3g} rad, outside |tau2| < {hi[0]:.3g} N m, {lo[1]:.3g} < u < "
                                f"{hi[1]:.3g} m, |theta| < {hi[2]:.3g} rad")
         info = frequency_information(tissue, freqs, sigma, grip=grip, gripper=g, rate=rate)
-        best = _design_at(info, limits, g, t_search, max_tones, seed, True, False)
+        best = _design_at(info, limits, g, t_search, max_tones, seed, True, False, criterion)
         if best is None:
             raise SettingError("design-excitation: no dither fits within the limits at the safe grip's set-point")
     # the dither starts once the operating point has settled (3 slowest time constants: a viscous
@@ -1232,7 +1322,7 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     lo, hi = _room(best.info, limits, g, grip is not None)
     ph, ratio = crest_phases(best.freqs, best.amps, best.info.H[best.keep].T, lo, hi, t_eval, seed=seed)
     best = replace(best, amps=best.amps / ratio, phases=ph)
-    best = replace(best, logdet=_logdet(best.per_sample()))
+    best = replace(best, score=_score(best.per_sample(), criterion))
 
     # --- exact verification and scaling -------------------------------------------------------
     w_offset = _fade(t - t0, ramp) * (t >= t0)
@@ -1260,7 +1350,8 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
         crlb_rms, s_rms, Y_rms = default_bounds_rms(tissue, duration, rate, float(np.sqrt(np.mean(out_tau2 ** 2))),
                                                     sigma, g, grip=grip)
         ach_rms = _achieved(Y_rms, limits, g)
-    notes = (f"cost mix over {', '.join(CHANNELS)}: {', '.join(f'{a:g}' for a in best.alpha)}",
+    notes = (f"criterion: {'det of the Fisher information' if criterion == 'd' else 'sum of squared relative bounds'}",
+             f"cost mix over {', '.join(CHANNELS)}: {', '.join(f'{a:g}' for a in best.alpha)}",
              f"dither scaled by {s:.4g} to the simulated response's limits")
     return ExcitationDesign(tissue, mode, duration, rate, limits, tuple(float(v) for v in sigma), t, out_tau2,
                             np.zeros_like(t), best.freqs.copy(), best.amps * s, phases, float(tau0), float(ramp),

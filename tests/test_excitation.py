@@ -15,6 +15,7 @@ from microgrip import excitation as ex
 from microgrip.cli import main
 from microgrip.controller import OpenLoop
 from microgrip.dynamics import gripper_system
+from microgrip.errors import SettingError
 from microgrip.params import GripperParams, Tissue
 from microgrip.simulate import simulate
 from microgrip.tissue import tissue_model
@@ -118,6 +119,48 @@ def test_multiplicative_algorithm_increases_log_det_monotonically():
     F0 = 0.5 * np.eye(p)
     _, hist0 = ex.d_optimal(M, F0, iterations=400, tol=1e-9)
     assert np.all(np.diff(hist0) >= -1e-12) and hist0[-1] > hist0[0]
+
+
+def test_a_optimal_weights_minimise_the_trace_as_a_general_solver_does():
+    # the multiplicative A-optimal algorithm against scipy's SLSQP on the simplex (an independent
+    # method), with and without a prior term; its history never decreases
+    import scipy.optimize
+
+    rng = np.random.default_rng(5)
+    K, p = 12, 2
+    G = rng.standard_normal((K, 1, p)) * rng.uniform(0.1, 3.0, (K, 1, 1)) * np.array([1.0, 30.0])
+    M = np.einsum("kja,kjb->kab", G, G)  # rank-1 candidates, parameters of very different scales
+    for F0 in (None, 0.05 * np.diag([1.0, 900.0])):
+        w, hist = ex.a_optimal(M, F0, iterations=5000, tol=1e-10)
+        assert np.all(np.diff(hist) >= -1e-12) and len(hist) > 5
+        assert abs(w.sum() - 1) < 1e-12 and np.all(w >= 0)
+        base = np.zeros((p, p)) if F0 is None else F0
+
+        def trace(v, base=base):
+            return float(np.trace(np.linalg.inv(base + np.einsum("k,kab->ab", v, M))))
+
+        ref = scipy.optimize.minimize(trace, np.full(K, 1.0 / K), method="SLSQP", bounds=[(0, 1)] * K,
+                                      constraints=[{"type": "eq", "fun": lambda v: v.sum() - 1}],
+                                      options={"ftol": 1e-14, "maxiter": 500})
+        assert trace(w) <= ref.fun * (1 + 1e-4)
+        # and it is not the D-optimal design: the criteria differ
+        wd, _ = ex.d_optimal(M, F0, iterations=5000, tol=1e-10)
+        assert trace(w) < trace(wd)
+
+
+def test_a_criterion_trades_the_precise_parameter_for_the_other():
+    # a viscous sample (c/k = 0.05 s): D-optimality makes c far more precise than k, A-optimality
+    # (the sum of squared relative bounds) gives k more and c less, and keeps the limits
+    tissue = Tissue(c=7.6e-5, k=1.5e-3)
+    lim = ex.Limits(tau_max=1e-8, u_min=-30e-6, keep_contact=False)
+    dd = ex.design_excitation(tissue, duration=0.5, rate=RATE, limits=lim, compare=False)
+    da = ex.design_excitation(tissue, duration=0.5, rate=RATE, limits=lim, compare=False, criterion="a")
+    rel_d, rel_a = dd.crlb / tissue.as_array(), da.crlb / tissue.as_array()
+    assert rel_a[1] < 0.8 * rel_d[1] and rel_a[0] > rel_d[0]
+    assert np.sum(rel_a ** 2) < np.sum(rel_d ** 2)
+    assert da.achieved["within_limits"]
+    with pytest.raises(SettingError, match="criterion"):
+        ex.design_excitation(tissue, duration=0.5, rate=RATE, limits=lim, criterion="e")
 
 
 def test_crest_phases_beat_zero_phases():

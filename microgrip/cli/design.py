@@ -48,6 +48,9 @@ def add_parser(sub) -> None:
     d.add_argument("--duration", type=positive("--duration"), required=True, help="record length, s")
     d.add_argument("--rate", type=positive("--rate"), default=10_000.0, help="sample rate, Hz (default 10000)")
     d.add_argument("--max-tones", type=int, default=6, help="most tones of the multisine (default 6)")
+    d.add_argument("--criterion", choices=("d", "a"), default="d",
+                   help="maximise det of the Fisher information (d, default: the smallest confidence region) or "
+                        "minimise the sum of the squared relative bounds (a: no parameter left behind)")
     d.add_argument("--gripper", help="TOML file with [gripper] constants")
     d.add_argument("--out", default="torque.csv", help="output CSV (default torque.csv; the design goes to a .json "
                                                         "beside it)")
@@ -136,7 +139,7 @@ def run(args) -> int:
         raise SettingError("--th4-ref is the safe grip's set-point: add --controller safe-grip")
     design = ex.design_excitation(tissue, duration=args.duration, rate=args.rate, limits=limits,
                                   controller=controller, sigma_theta=_sigma(args.sigma_theta), gripper=gripper,
-                                  offset=args.offset, max_tones=args.max_tones)
+                                  offset=args.offset, max_tones=args.max_tones, criterion=args.criterion)
     write_all([(design.table(), out), (design.to_dict(g), side)], inputs=inputs, what="--out")  # all or nothing
 
     tones = ", ".join(f"{f:.4g} Hz ({a:.3g} N m)" for f, a in zip(design.frequencies, design.amplitudes, strict=True))
