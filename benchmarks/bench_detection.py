@@ -8,6 +8,11 @@ switches (B):
 * ``c x2``: c doubled; ``k x0.5``: k halved; ``both``: c doubled and k halved;
 * ``x1.5``: c and k both 1.5 times larger (the smallest change).
 
+``--tissue hunt-crossley``: sample A is bench_false_alarms' Hunt-Crossley sample (k = 0.8 N/m^1.5,
+b = 3e4 N s/m^2.5, n = 1.5: A's force at 1 um compression), and the switches act on b where they
+act on c, and on k (n stays); the judged parameters are then b and k, and a Hunt-Crossley filter
+is given as NAME:MODEL (``--methods ekf:hunt-crossley``).
+
 Each regression estimator (``--methods``) runs with :class:`estimators.detect.Detector` on its
 defaults (as ``microgrip estimate --detect-changes``). Per record and method:
 
@@ -60,10 +65,18 @@ from microgrip.params import Tissue, TissueSchedule
 from microgrip.records import record_from_frame, write_all
 from microgrip.signals import Multisine
 from microgrip.simulate import simulate
+from microgrip.tissue import HuntCrossley, TissueModel
 
 A = Tissue(3e-5, 8e-4)
 SWITCHES = {"c x2": Tissue(6e-5, 8e-4), "k x0.5": Tissue(3e-5, 4e-4), "both": Tissue(6e-5, 4e-4),
             "x1.5": Tissue(4.5e-5, 1.2e-3)}
+#: ``--tissue hunt-crossley``: bench_false_alarms' Hunt-Crossley sample (matched to A at 1 um
+#: compression) and the same four switches on its (b, k)
+HC_K, HC_B = 8e-4 * 1e-6 ** -0.5, 3e-5 * 1e-6 ** -1.5
+HC_A = HuntCrossley(k=HC_K, b=HC_B, n=1.5)
+HC_SWITCHES = {"c x2": HuntCrossley(k=HC_K, b=2 * HC_B, n=1.5), "k x0.5": HuntCrossley(k=0.5 * HC_K, b=HC_B, n=1.5),
+               "both": HuntCrossley(k=0.5 * HC_K, b=2 * HC_B, n=1.5),
+               "x1.5": HuntCrossley(k=1.5 * HC_K, b=1.5 * HC_B, n=1.5)}
 LOOPS = ("open-loop", "digital-grip")
 #: An alarm up to this long before the switch is the switch's (the centred smoothing window), s.
 LEAD = 0.005
@@ -81,18 +94,36 @@ def after_switch(df: pd.DataFrame, at: float):
     return seg, record_from_frame(seg[["t", "theta2", "theta4", "tau2", "tau4"]], source="after the switch")
 
 
-def bound_after(df: pd.DataFrame, at: float, tissue: Tissue, cal: Calibration, t_eval: np.ndarray) -> np.ndarray:
-    """(len(t_eval), 2) 1-sigma CRLB of (c, k) from sample B's data between the switch and each time."""
+def bound_after(df: pd.DataFrame, at: float, tissue: TissueModel, cal: Calibration, t_eval: np.ndarray) -> np.ndarray:
+    """(len(t_eval), p) 1-sigma CRLB of the tissue's parameters from sample B's data between the
+    switch and each time."""
     seg, rec = after_switch(df, at)
-    calb = Calibration(sigma_theta=cal.sigma_theta, hold=cal.hold, rate=cal.rate, initial=(tissue.c, tissue.k),
+    calb = Calibration(sigma_theta=cal.sigma_theta, hold=cal.hold, rate=cal.rate,
+                       initial=tuple(float(v) for v in tissue.as_array()), model=tissue.model,
                        initial_state=tuple(float(v) for v in seg[STATE].iloc[0]))
     idx = np.clip(np.searchsorted(seg.t.to_numpy(), t_eval), 0, len(seg) - 1)
     return crlb_history(rec, None, calb, idx)
 
 
-def time_back(h: pd.DataFrame, at: float, truth: Tissue, crlb: np.ndarray) -> float:
-    """First time after the switch from which |estimate - truth| <= 3 CRLB for c and k to the end."""
-    err = np.abs(h[["c", "k"]].to_numpy(float) - np.array([truth.c, truth.k]))
+def _judged(truth: TissueModel) -> list[str]:
+    """The parameters a switch moves (c and k; Hunt-Crossley's k and b: its exponent n stays)."""
+    return ["k", "b"] if truth.model == "hunt-crossley" else list(truth.param_names)
+
+
+def _truth(truth: TissueModel) -> np.ndarray:
+    return np.array([truth.as_params()[p] for p in _judged(truth)])
+
+
+def _bound_cols(truth: TissueModel, crlb: np.ndarray) -> np.ndarray:
+    names = list(truth.param_names)
+    return crlb[:, [names.index(p) for p in _judged(truth)]]
+
+
+def time_back(h: pd.DataFrame, at: float, truth: TissueModel, crlb: np.ndarray) -> float:
+    """First time after the switch from which |estimate - truth| <= 3 CRLB for c and k (Hunt-Crossley:
+    k and b) to the end."""
+    crlb = _bound_cols(truth, crlb)
+    err = np.abs(h[_judged(truth)].to_numpy(float) - _truth(truth))
     inside = np.all(err <= 3.0 * crlb, axis=1)
     inside[~np.isfinite(err).all(axis=1)] = False
     out = np.flatnonzero(~inside)
@@ -102,11 +133,20 @@ def time_back(h: pd.DataFrame, at: float, truth: Tissue, crlb: np.ndarray) -> fl
     return math.nan if last == len(h) - 1 else float(h.t.iloc[last + 1] - at)
 
 
-def ratio_at(h: pd.DataFrame, truth: Tissue, crlb: np.ndarray, t: float) -> tuple[float, float]:
-    """|estimate - truth| / CRLB of c and k at the first row at or after ``t``."""
+def ratio_at(h: pd.DataFrame, truth: TissueModel, crlb: np.ndarray, t: float) -> tuple[float, float]:
+    """|estimate - truth| / CRLB of c and k (Hunt-Crossley: b and k) at the first row at or after ``t``."""
+    crlb = _bound_cols(truth, crlb)
     i = min(int(np.searchsorted(h.t.to_numpy(), t)), len(h) - 1)
-    err = np.abs(h[["c", "k"]].to_numpy(float)[i] - np.array([truth.c, truth.k]))
-    return float(err[0] / crlb[i, 0]), float(err[1] / crlb[i, 1])
+    err = np.abs(h[_judged(truth)].to_numpy(float)[i] - _truth(truth))
+    j = _judged(truth)
+    ic, ik = (j.index("b"), j.index("k")) if truth.model == "hunt-crossley" else (0, 1)
+    return float(err[ic] / crlb[i, ic]), float(err[ik] / crlb[i, ik])
+
+
+def _create(method: str):
+    """An estimator by name; NAME:MODEL for a model's filter (``ekf:hunt-crossley``)."""
+    name, _, model = method.partition(":")
+    return estimators.create(name, model=model) if model else estimators.create(name)
 
 
 def _p90(d: pd.Series) -> float:
@@ -123,6 +163,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--methods", default="rls,kf,iv", help="comma-separated recursive estimators (rls, kf, iv, "
                     "ekf, ukf, ...)")
     ap.add_argument("--switches", default=",".join(SWITCHES), help="comma-separated switches (default all)")
+    ap.add_argument("--tissue", choices=("kelvin-voigt", "hunt-crossley"), default="kelvin-voigt",
+                    help="the samples' model (hunt-crossley: the switches act on b for c, and on k; use "
+                         "NAME:MODEL methods such as ekf:hunt-crossley)")
     ap.add_argument("--out", default="results/detection", help="output folder")
     a = ap.parse_args(argv)
     det = Detector()
@@ -131,20 +174,21 @@ def main(argv: list[str] | None = None) -> int:
     at = a.before
     decided = max(a.before - LEAD - det.warmup_s - det.reference_s, 0.0)
     rows = []
+    first, table = (HC_A, HC_SWITCHES) if a.tissue == "hunt-crossley" else (A, SWITCHES)
     for name in switches:
-        b = SWITCHES[name]
+        b = table[name]
         for loop in LOOPS:
             for seed in range(a.records):
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    df = simulate(TissueSchedule.switch(A, b, at), controller(loop, seed), duration=a.before + a.after,
-                                  rate=a.rate, noise=Noise.angles(a.snr, seed=2000 + seed))
+                    df = simulate(TissueSchedule.switch(first, b, at), controller(loop, seed),
+                                  duration=a.before + a.after, rate=a.rate, noise=Noise.angles(a.snr, seed=2000 + seed))
                 rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]], source=f"{loop} {name} {seed}")
                 cal = calibrate(rec, hold="cubic" if loop == "open-loop" else "zoh", fit=False)
                 crlbs = {}  # per row grid: a regression's rows stop short of the record's ends, a filter's do not
                 for m in methods:
                     t0 = time.perf_counter()
-                    h = run(estimators.create(m), rec, calibration=cal, detect=det, bound=False)
+                    h = run(_create(m), rec, calibration=cal, detect=det, bound=False)
                     wall = time.perf_counter() - t0
                     alarms = np.asarray(h.attrs.get("alarms_s", []), float)
                     false = alarms[alarms < at - LEAD]
@@ -154,10 +198,14 @@ def main(argv: list[str] | None = None) -> int:
                     if key not in crlbs:
                         crlbs[key] = bound_after(df, at, b, cal, post.t.to_numpy())
                     crlb = crlbs[key]
-                    back = time_back(post, at, b, crlb) if hits.size else math.nan
-                    rc, rk = ratio_at(post.reset_index(drop=True), b, crlb, at + 0.2)
-                    oracle = run(estimators.create(m), after_switch(df, at)[1], calibration=cal, bound=False)
-                    oc, ok = ratio_at(oracle, b, bound_after(df, at, b, cal, oracle.t.to_numpy()), at + 0.2)
+                    # another model's estimator (ekf on a Hunt-Crossley sample) is judged on its alarms only
+                    judged = set(_judged(b)) <= set(h.columns)
+                    back = time_back(post, at, b, crlb) if hits.size and judged else math.nan
+                    rc, rk = ratio_at(post.reset_index(drop=True), b, crlb, at + 0.2) if judged else (math.nan,) * 2
+                    oc, ok = math.nan, math.nan
+                    if judged:
+                        oracle = run(_create(m), after_switch(df, at)[1], calibration=cal, bound=False)
+                        oc, ok = ratio_at(oracle, b, bound_after(df, at, b, cal, oracle.t.to_numpy()), at + 0.2)
                     rows.append({"switch": name, "loop": loop, "seed": seed, "method": m, "switch_s": at,
                                  "decided_s": decided, "false_alarms": int(false.size), "detected": bool(hits.size),
                                  "delay_ms": 1e3 * float(hits[0] - at) if hits.size else math.nan,
@@ -195,7 +243,7 @@ def main(argv: list[str] | None = None) -> int:
           f"median |err|/CRLB at +0.2 s: c {runs.c_err_crlb_200ms.median():.1f}, "
           f"k {runs.k_err_crlb_200ms.median():.1f} "
           f"(oracle: c {runs.oracle_c_err_crlb_200ms.median():.1f}, k {runs.oracle_k_err_crlb_200ms.median():.1f})")
-    print(f"wrote {out / 'runs.csv'} and {out / 'summary.csv'} ({det}, {a.snr:g} dB, {a.rate:g} Hz)")
+    print(f"wrote {out / 'runs.csv'} and {out / 'summary.csv'} ({det}, {a.tissue}, {a.snr:g} dB, {a.rate:g} Hz)")
     return 0
 
 
