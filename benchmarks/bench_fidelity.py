@@ -51,12 +51,13 @@ METHODS = ("oe", "rls", "iv", "kf", "ekf", "ukf", "window", "ng", "gradient")
 TISSUE_SEED = 20261215
 
 
-def tissues(n_random: int) -> dict[str, Tissue]:
-    """The three paper samples and ``n_random`` log-uniform ones (c 1e-11..1e-2 N s/m, k 1e-6..1e-2 N/m)."""
+def tissues(n_random: int, seed: int = TISSUE_SEED) -> dict[str, Tissue]:
+    """The three paper samples and ``n_random`` log-uniform ones (c 1e-11..1e-2 N s/m, k 1e-6..1e-2 N/m),
+    drawn with ``seed``."""
     from microgrip.params import PAPER_CASES
 
     out = {f"paper-{i}": t for i, t in PAPER_CASES.items()}
-    rng = np.random.default_rng(TISSUE_SEED)
+    rng = np.random.default_rng(seed)
     for i in range(n_random):
         out[f"random-{i:02d}"] = Tissue(c=float(10 ** rng.uniform(-11, -2)), k=float(10 ** rng.uniform(-6, -2)))
     return out
@@ -124,11 +125,12 @@ def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, see
 
 
 def measure(duration: float, seeds: int, n_random: int, snrs, rates, loops, jobs: int,
-            methods=METHODS) -> pd.DataFrame:
+            methods=METHODS, first_seed: int = 0, tissue_seed: int = TISSUE_SEED) -> pd.DataFrame:
     from joblib import Parallel, delayed
 
-    todo = [(name, tis, loop, snr, rate, seed, duration, methods) for name, tis in tissues(n_random).items()
-            for loop in loops for snr in snrs for rate in rates for seed in range(seeds)]
+    todo = [(name, tis, loop, snr, rate, seed, duration, methods)
+            for name, tis in tissues(n_random, tissue_seed).items()
+            for loop in loops for snr in snrs for rate in rates for seed in range(first_seed, first_seed + seeds)]
     print(f"{len(todo)} records x {len(methods)} methods, {jobs} jobs", flush=True)
     out = Parallel(n_jobs=jobs, verbose=5)(delayed(one_job)(*job) for job in todo)
     return pd.DataFrame([r for rows in out for r in rows])
@@ -172,6 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rates", default="2000,10000", help="sample rates, Hz (default 2000,10000)")
     ap.add_argument("--loops", default="open-loop,digital-grip", help="default open-loop,digital-grip")
     ap.add_argument("--seeds", type=int, default=10, help="seeds per cell (default 10)")
+    ap.add_argument("--first-seed", type=int, default=0, help="first noise seed (default 0: seeds 0..SEEDS-1)")
+    ap.add_argument("--tissue-seed", type=int, default=TISSUE_SEED,
+                    help=f"seed of the random samples (default {TISSUE_SEED}; another draws samples never tried)")
     ap.add_argument("--duration", type=float, default=4.0, help="record length, s (default 4)")
     ap.add_argument("--methods", default=",".join(METHODS), help=f"estimators (default {','.join(METHODS)})")
     ap.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
@@ -185,7 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         ap.error(f"unknown estimator(s) {', '.join(unknown)}; choose from {', '.join(estimators.BUILTIN)}")
     runs = measure(a.duration, a.seeds, a.random, _floats(a.snr), _floats(a.rates), a.loops.split(","), a.jobs,
-                   methods)
+                   methods, a.first_seed, a.tissue_seed)
     summary = summarise(runs)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
