@@ -1,5 +1,7 @@
 """``hc-rls`` against the Cramér-Rao bound and the output-error fit on Hunt-Crossley records.
 
+(``--model zener``: the same for the Zener class ``kidney`` with ``oe``, ``ekf`` and ``ukf``.)
+
 The recognition benchmark's Hunt-Crossley classes (:func:`benchmarks.bench_recognition.library`:
 ``fat`` n = 1.5, ``cartilage`` n = 2, their typical samples), open loop (a multisine on jaw 2) and
 the digital safe grip, ``--rate`` Hz, ``--duration`` s, ``--snr`` dB angle noise, seeds
@@ -43,6 +45,9 @@ METHODS = {"hc-rls": ("hc-rls", {}),
            "oe": ("oe", {"model": "hunt-crossley"}),
            "ekf": ("ekf", {"model": "hunt-crossley"}),
            "ukf": ("ukf", {"model": "hunt-crossley"})}
+#: ``--model zener``: the recognition benchmark's Zener class and the estimators of that model
+ZENER_CLASSES = ("kidney",)
+ZENER_METHODS = {m: (m, {"model": "zener"}) for m in ("oe", "ekf", "ukf")}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -51,15 +56,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=2.0, help="record length, s (default 2)")
     ap.add_argument("--snr", type=float, default=40.0, help="angle noise, dB (default 40)")
     ap.add_argument("--rate", type=float, default=10_000.0, help="sample rate, Hz (default 10000)")
-    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated, of " + ", ".join(METHODS))
+    ap.add_argument("--model", choices=("hunt-crossley", "zener"), default="hunt-crossley",
+                    help="the classes' model: hunt-crossley (fat, cartilage; default) or zener (kidney: oe, ekf, ukf)")
+    ap.add_argument("--methods", help="comma-separated, of " + ", ".join(METHODS) + " (zener: oe, ekf, ukf); "
+                    "default all")
     ap.add_argument("--out", default="results/hc_rls", help="output folder")
     a = ap.parse_args(argv)
     tissues = {c.label: c.tissue for c in library().classes}
-    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    classes, table = (ZENER_CLASSES, ZENER_METHODS) if a.model == "zener" else (CLASSES, METHODS)
+    methods = [m.strip() for m in (a.methods or ",".join(table)).split(",") if m.strip()]
+    unknown = sorted(set(methods) - set(table))
+    if unknown:
+        ap.error(f"unknown method(s) {', '.join(unknown)} for --model {a.model}; choose from {', '.join(table)}")
     rows = []
-    for name in CLASSES:
+    for name in classes:
         tissue = tissues[name]
         truth = tissue.as_array()
+        names = tissue.param_names
         for loop in ("open", "closed"):
             for seed in range(a.records):
                 with warnings.catch_warnings():
@@ -67,9 +80,9 @@ def main(argv: list[str] | None = None) -> int:
                     df = simulate(tissue, controller(loop, seed), duration=a.duration, rate=a.rate,
                                   noise=Noise.angles(a.snr, seed=1000 + seed))
                 rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]], source=f"{name} {loop} {seed}")
-                cal = calibrate(rec, hold=HOLD[loop], model="hunt-crossley")
+                cal = calibrate(rec, hold=HOLD[loop], model=a.model)
                 for label in methods:
-                    method, settings = METHODS[label]
+                    method, settings = table[label]
                     t0 = time.perf_counter()
                     row = {"tissue": name, "loop": loop, "seed": seed, "method": label}
                     try:
@@ -80,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
                         continue
                     last = h.iloc[-1]
                     row["wall_s"] = time.perf_counter() - t0
-                    for j, p in enumerate(("k", "b", "n")):
+                    for j, p in enumerate(names):
                         v, sd, bound = float(last[p]), float(last[f"{p}_std"]), float(last[f"{p}_crlb"])
                         row.update({p: v, f"{p}_true": truth[j], f"{p}_std": sd, f"{p}_crlb": bound,
                                     f"{p}_crlb_rel": bound / truth[j], f"{p}_err_crlb": abs(v - truth[j]) / bound,
@@ -88,13 +101,15 @@ def main(argv: list[str] | None = None) -> int:
                     rows.append(row)
                     print(f"{name:9s} {loop:6s} seed {seed} {label:14s} " + "  ".join(
                         f"{p} err/crlb {row[f'{p}_err_crlb']:7.2f} (crlb {100 * row[f'{p}_crlb_rel']:.2g} %, "
-                        f"{'in' if row[f'{p}_covered'] else 'OUT'})" for p in ("k", "b", "n")), flush=True)
+                        f"{'in' if row[f'{p}_covered'] else 'OUT'})" for p in names), flush=True)
     runs = pd.DataFrame(rows)
     summ = []
+    names = tissues[classes[0]].param_names
+    first = f"{names[0]}_crlb"
     for (name, loop, label), g in runs.groupby(["tissue", "loop", "method"], sort=False):
-        g = g[np.isfinite(g["k_crlb"])] if "k_crlb" in g else g.iloc[:0]  # a failed fit leaves no bound
+        g = g[np.isfinite(g[first])] if first in g else g.iloc[:0]  # a failed fit leaves no bound
         out = {"tissue": name, "loop": loop, "method": label, "records": len(g)}
-        for p in ("k", "b", "n"):
+        for p in names:
             out[f"{p}_crlb_rel_median"] = float(np.median(g[f"{p}_crlb_rel"]))
             out[f"{p}_err_crlb_median"] = float(np.median(g[f"{p}_err_crlb"]))
             out[f"{p}_coverage_2sigma"] = float(np.mean(g[f"{p}_covered"]))

@@ -32,11 +32,12 @@ loop: the digital safe grip with a multisine added) and white angle noise at 40 
 
 Change detection: tissue-switch records (the digital safe grip, Kelvin-Voigt samples, the
 sample switched from a ``liver`` draw to a stiffer, less viscous draw, c = 8.4e-6 N s/m,
-k = 2.5e-3 N/m, at the middle of the record), each run through ``rls`` and ``kf`` with
+k = 2.5e-3 N/m, at the middle of the record), each run through ``rls``, ``kf`` and ``ekf`` with
 :class:`estimators.detect.Detector` on its defaults (thresholds from 1 false alarm per 1000 s).
-Delay: first alarm at or after the switch minus the switch time (missed when none within the
-rest of the record). False alarms: alarms before the switch (after the detector's warm-up, which
-it needs anyway), per 100 s of constant tissue.
+Delay: first alarm at or after ``switch - LEAD`` minus the switch time (the regression's centred
+smoothing window sees the switch ~2-3 ms early; missed when there is none). False alarms: alarms
+before ``switch - LEAD``, per 100 s of the constant tissue the detector decides on (after its
+warm-up and reference).
 
 Measured (seed 0, ``--records 80 --switches 0``, stopped after the first 24 records: 12 open,
 12 closed loop): misclassified with the full models 0/24, model selection 24/24, ~30 s of
@@ -85,6 +86,10 @@ SNR_DB = 40.0
 DELTA = 1e-6
 C_KV, K_KV = 3e-5, 8e-4  # N s/m, N/m
 SPREAD = 0.10
+#: Estimators of the tissue-switch records (each with change detection on its defaults).
+CHANGE_METHODS = ("rls", "kf", "ekf")
+#: An alarm up to this long before the switch is the switch's (bench_detection's), s.
+LEAD = 0.005
 #: Maxwell relaxation time of the Zener class, s.
 TAU_ZENER = 5e-3
 LOOPS = ("open", "closed")
@@ -211,19 +216,22 @@ def change_runs(n_switch: int, duration: float, rate: float, seed: int) -> pd.Da
         rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]], source=f"switch, seed {s}")
         t_sim = time.perf_counter() - t0
         det = Detector()
-        for method in ("rls", "kf"):
+        for method in CHANGE_METHODS:
             t0 = time.perf_counter()
             hist = run(estimators.create(method), rec, detect=det, bound=False)
             alarms = np.asarray(hist.attrs["alarms_s"], float)
-            after = alarms[alarms >= at]
-            before = alarms[alarms < at]
+            # the regression's centred smoothing window sees the switch a few ms early: an alarm
+            # within LEAD before it is the switch's (a negative delay), as in bench_detection
+            after = alarms[alarms >= at - LEAD]
+            before = alarms[alarms < at - LEAD]
             rows.append({"record": i, "method": method, "seed": s, "switch_s": at, "t_sim_s": t_sim,
-                         "t_run_s": time.perf_counter() - t0, "constant_s": at - det.warmup_s,
+                         "t_run_s": time.perf_counter() - t0, "constant_s": at - LEAD - det.warmup_s - det.reference_s,
                          "false_alarms": int(before.size), "detected": bool(after.size),
                          "delay_s": float(after[0] - at) if after.size else math.nan,
                          "alarms_after": int(after.size), "alarms_s": " ".join(f"{x:.4f}" for x in alarms)})
         print(f"  switch {i + 1}/{n_switch}: " + ", ".join(
-            f"{r['method']} delay {r['delay_s'] * 1e3:.1f} ms, {r['false_alarms']} false" for r in rows[-2:]),
+            f"{r['method']} delay {r['delay_s'] * 1e3:.1f} ms, {r['false_alarms']} false"
+            for r in rows[-len(CHANGE_METHODS):]),
             file=sys.stderr, flush=True)
     return pd.DataFrame(rows)
 
