@@ -67,6 +67,7 @@ import numpy as np
 import pandas as pd
 
 import estimators
+from estimators.calibration import calibrate
 from estimators.classify import _log_gauss, _model_terms, classify
 from estimators.detect import Detector
 from estimators.library import Library, TissueClass
@@ -216,9 +217,12 @@ def change_runs(n_switch: int, duration: float, rate: float, seed: int) -> pd.Da
         rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]], source=f"switch, seed {s}")
         t_sim = time.perf_counter() - t0
         det = Detector()
+        # one calibration for the three estimators (as `estimate` makes for each); no audit: the
+        # alarms are the result here, and the audit would re-run the detector on 8 replicas
+        cal = calibrate(rec)
         for method in CHANGE_METHODS:
             t0 = time.perf_counter()
-            hist = run(estimators.create(method), rec, detect=det, bound=False)
+            hist = run(estimators.create(method), rec, calibration=cal, detect=det, bound=False, audit=False)
             alarms = np.asarray(hist.attrs["alarms_s"], float)
             # the regression's centred smoothing window sees the switch a few ms early: an alarm
             # within LEAD before it is the switch's (a negative delay), as in bench_detection
