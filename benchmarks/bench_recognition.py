@@ -243,7 +243,7 @@ def change_runs(n_switch: int, duration: float, rate: float, seed: int) -> pd.Da
 def summarise(runs: pd.DataFrame, changes: pd.DataFrame) -> pd.DataFrame:
     rows = []
     ok = runs[runs.error == ""] if "error" in runs else runs
-    for loop in (*LOOPS, "all"):
+    for loop in (*LOOPS, "all") if len(runs) else ():  # (--records 0: switch records only)
         r = ok if loop == "all" else ok[ok.loop == loop]
         n = len(r)
         if n == 0:

@@ -459,6 +459,11 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         chi2 = 2.0 * s.cost / s.fun.size  # ~1 when the fit reaches the noise
         if not np.isfinite(chi2):
             return True
+        if s.status == 0 and chi2 > 4.0:
+            # the budget ran out far from the noise: stuck, whatever the noise level's source (an
+            # augmented filter's first-window fit of a Zener sample, its noise given, ended at
+            # c_m = 1.3e-4 for a true 3e-5 after 60 simulations; from the grid it is at the truth)
+            return True
         # on noise-free angles the floor is ~0, and a fit at the integrator's own accuracy (~1e-6 of
         # the signal) is as good as it gets: not a reason for the grid of starts
         rms = float(np.sqrt(np.mean((s.fun.reshape(-1, 2) * np.asarray(sigma)) ** 2)))

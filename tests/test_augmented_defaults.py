@@ -135,3 +135,32 @@ def test_default_step_does_not_read_numerical_damping_as_tissue_damping():
         z[ns] = (last["c"] - tissue.c) / last["c_std"]
     assert abs(z[None]) < 3.0
     assert z[1] < -5.0
+
+
+def test_zener_filter_without_a_fit_in_its_calibration_starts_at_the_truth():
+    # a Zener sample (the recognition benchmark's kidney class), open loop, 40 dB, the calibration
+    # holding the noise level only: the filter's first-window output-error fit, given that noise
+    # level, used to run out of its budget at a wrong point (k_e 5e-3, c_m 1e-11 for 8e-4, 3e-5),
+    # and the filter stayed off with residuals 1.6-7 times the noise; a fit stopped far from the
+    # noise now retries from the grid of starts
+    from microgrip.controller import OpenLoop
+    from microgrip.measure import Noise
+    from microgrip.records import record_from_frame
+    from microgrip.signals import Multisine
+    from microgrip.simulate import simulate
+    from microgrip.tissue import Zener
+
+    tissue = Zener(k_e=8e-4, k_m=3e-5 / 5e-3, c_m=3e-5)
+    df = simulate(tissue, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10, seed=0)), duration=0.5,
+                  rate=10_000.0, noise=Noise.angles(40.0, seed=1000))
+    rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]])
+    cal = calibrate(rec, hold="cubic", fit=False)
+    assert cal.initial is None
+    est = create("ekf", model="zener")
+    hist = run(est, rec, calibration=cal, bound=False, audit=False)
+    assert est.initialisation["how"].startswith("output-error fit of the first")
+    sd = np.sqrt(np.diag(est.covariance))
+    assert np.all(np.abs(est.estimate - tissue.as_array()) <= 3 * sd)
+    noise = np.array([(df.theta2 - df.theta2_true).std(), (df.theta4 - df.theta4_true).std()])
+    late = hist[["residual_1", "residual_2"]].to_numpy()[2000:]
+    np.testing.assert_allclose(late.std(axis=0), noise, rtol=0.15)  # the filter follows the angles
