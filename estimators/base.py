@@ -96,9 +96,9 @@ class Context:
     regression_noise : tuple of float, optional
         The white-noise variance equivalent to the residuals of each regression row the estimator
         consumes, in the order of its ``joints``, in the rows' units squared ((N m)^2 for torque
-        rows, N^2 for force rows): :func:`microgrip.regressors.effective_noise_variance` of the
-        record's regression at the calibration's fit, which :func:`estimators.runner.run` gives
-        regression estimators. The weights of a Kalman filter's rows (``kf``'s ``r``). ``None``
+        rows, N^2 for force rows): :func:`estimators.runner.regression_noise` of the record's
+        regression, which :func:`estimators.runner.run` gives the regression estimators that
+        declare ``row_weights``. The weights of a Kalman filter's rows (``kf``'s ``r``). ``None``
         online (the level is then learnt from the data as they arrive).
     """
 
@@ -221,6 +221,9 @@ class RegressionEstimator(Estimator):
     #: each row divided by its lever arm (y the sample's force F N, phi = (u_dot m/s, u m)): the form
     #: an estimator of a model nonlinear in (u, u_dot) needs. The runner builds the rows it declares.
     rows: ClassVar[str] = "torque"
+    #: True for an estimator that weights its rows by their noise level: the runner then computes
+    #: the record's level (``Context.regression_noise``), which costs a pass over the regression.
+    row_weights: ClassVar[bool] = False
 
     @property
     def differentiator(self) -> Differentiator | None:

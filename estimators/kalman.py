@@ -50,6 +50,7 @@ right: with a wrong r the filter weighs the data less well, and the covariance s
 from __future__ import annotations
 
 import math
+from typing import ClassVar
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
@@ -290,6 +291,9 @@ class KalmanRLS(RegressionEstimator):
     independent rows). The covariance accounts for the noise and its correlation, not for the
     errors-in-variables bias of derived regressors.
     """
+
+    #: each row weighted by its noise level: offline the record's (Context.regression_noise)
+    row_weights: ClassVar[bool] = True
 
     def __init__(self, *, q: float = 0.0, r: float | tuple[float, ...] | None = None, p0: float = 1e20,
                  w0: tuple[float, float] = (1e-9, 1e-7), joints: str = "both", covariance: str = "hac",

@@ -167,7 +167,8 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         diff = differentiator if differentiator is not None else estimator.differentiator
         reg = build_regression(record, g, joints=estimator.joints, derivatives=derivatives,
                                differentiator=diff, hold=calibration.hold, rows=estimator.rows)
-        context = replace(context, regression_noise=regression_noise(reg, record.dt))
+        if estimator.row_weights:
+            context = replace(context, regression_noise=regression_noise(reg, record.dt))
     estimator.reset(context)
     alarms = None
     guard = 0

@@ -504,6 +504,18 @@ def d_optimal(M, F0=None, *, iterations: int = 3000, tol: float = 1e-6, weights=
     return w, np.array(hist)
 
 
+def _neg_log_trace(F: np.ndarray, W: np.ndarray | None = None):
+    """(-log tr(W F^-1), F^-1) of a positive definite F (W = I by default); (-inf, None) otherwise."""
+    try:
+        if np.linalg.eigvalsh(F)[0] <= 0:
+            return -math.inf, None
+        inv = np.linalg.inv(F)
+    except np.linalg.LinAlgError:
+        return -math.inf, None
+    tr = float(np.trace(inv if W is None else W @ inv))
+    return (-math.log(tr), inv) if tr > 0 and math.isfinite(tr) else (-math.inf, None)
+
+
 def a_optimal(M, F0=None, *, iterations: int = 3000, tol: float = 1e-6, weights=None):
     """A-optimal weights of the candidates ``M`` (K, p, p) on the simplex: min tr((F0 + sum w_i M_i)^-1).
 
@@ -531,14 +543,7 @@ def a_optimal(M, F0=None, *, iterations: int = 3000, tol: float = 1e-6, weights=
     w = np.full(K, 1.0 / K) if weights is None else np.asarray(weights, float) / np.sum(weights)
 
     def crit(F):
-        try:
-            inv = np.linalg.inv(F)
-        except np.linalg.LinAlgError:
-            return -math.inf, None
-        tr = float(np.trace(Wt @ inv))
-        if not (tr > 0 and math.isfinite(tr)) or np.linalg.eigvalsh(F)[0] <= 0:
-            return -math.inf, None
-        return -math.log(tr), inv
+        return _neg_log_trace(F, Wt)
 
     F = F0s + np.einsum("k,kab->ab", w, Ms)
     cur, inv = crit(F)
@@ -597,15 +602,7 @@ _SOLVERS = {"d": d_optimal, "a": a_optimal}
 def _score(F: np.ndarray, criterion: str) -> float:
     """The criterion's value of the information ``F`` on log parameters (larger is better): log det
     ('d') or -log of the sum of the squared relative bounds ('a')."""
-    if criterion == "d":
-        return _logdet(F)
-    try:
-        if np.linalg.eigvalsh(F)[0] <= 0:
-            return -math.inf
-        tr = float(np.trace(np.linalg.inv(F)))
-    except np.linalg.LinAlgError:
-        return -math.inf
-    return -math.log(tr) if tr > 0 and math.isfinite(tr) else -math.inf
+    return _logdet(F) if criterion == "d" else _neg_log_trace(F)[0]
 
 
 def _merge(freqs, w, rel: float = 0.08, floor: float = 1e-3):
