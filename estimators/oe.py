@@ -359,9 +359,16 @@ def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray) -> tuple[np.nd
     return rep, fisher
 
 
+#: Records of at least this many samples are first fitted on their opening (``fit_output_error``'s ``prefit``).
+PREFIT_MIN = 16_000
+#: ... the opening being this fraction of them (1 / PREFIT_FRACTION).
+PREFIT_FRACTION = 8
+
+
 def fit_output_error(record: Record, gripper: GripperParams | None = None, *, model: str = "kelvin-voigt",
                      hold: str = "cubic", sigma_theta=None, start=None, start_state=None, nsub: int | None = None,
-                     fit_initial_state: bool = True, max_nfev: int = 60, fallback: bool = True) -> OEFit:
+                     fit_initial_state: bool = True, max_nfev: int = 60, fallback: bool = True,
+                     prefit: bool = True) -> OEFit:
     """Output-error fit of ``model`` to ``record`` (see the module docstring).
 
     Parameters
@@ -395,6 +402,12 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         When the first fit leaves residuals far above the noise floor, retry from a coarse grid of
         starts over the tissue range (default). Off when comparing candidate holds or models from a
         good start: a poor fit is then the answer, not a failure.
+    prefit : bool
+        Without a start (parameters and state) on a record of at least :data:`PREFIT_MIN`
+        samples, first fit its opening :data:`PREFIT_FRACTION` and start the whole record's fit
+        from that (default): the search from the regression start then runs on the short record
+        (on 4 s at 10 kHz cold fits took 1.5-8.4 s, 4-32 whole-record simulations, and take 1.1-3.1 s
+        to the same optimum, ``benchmarks/bench_estimators.py``); ``nfev`` counts both stages.
 
     Raises
     ------
@@ -419,6 +432,16 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     else:
         sigma = pair("oe: sigma_theta", sigma_theta, "rad, theta2 and theta4", positive=True)
         refine = False
+    nfev_pre = 0
+    if prefit and start is None and start_state is None and fit_initial_state and record.n >= PREFIT_MIN:
+        try:
+            pre = fit_output_error(record.window(0, record.n // PREFIT_FRACTION), g, model=cls.model, hold=hold,
+                                   sigma_theta=sigma_theta, nsub=nsub, max_nfev=max_nfev, fallback=fallback,
+                                   prefit=False)
+        except (NotIdentifiableError, SolverError):
+            pre = None  # the opening says too little on its own: the whole record's search as without
+        if pre is not None and pre.converged:
+            start, start_state, nfev_pre = pre.params, pre.x0, pre.nfev
     x0_guess = _initial_state(record, nx)
     if start_state is not None:
         guess = np.asarray(start_state, float).ravel()
@@ -449,7 +472,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
 
     probe = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess)
     prob, sol = solve(sigma, pack(start, x0_guess, probe), max_nfev)
-    nfev = sol.nfev if sol is not None else 0
+    nfev = nfev_pre + (sol.nfev if sol is not None else 0)
 
     signal = _scale_floor(record.theta)
 
