@@ -406,8 +406,9 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         Without a start (parameters and state) on a record of at least :data:`PREFIT_MIN`
         samples, first fit its opening :data:`PREFIT_FRACTION` and start the whole record's fit
         from that (default): the search from the regression start then runs on the short record
-        (on 4 s at 10 kHz cold fits took 1.5-8.4 s, 4-32 whole-record simulations, and take 1.1-3.1 s
-        to the same optimum, ``benchmarks/bench_estimators.py``); ``nfev`` counts both stages.
+        (4 s open-loop records at 10 kHz, 40 dB, on a quiet machine: paper samples 1 and 3 and two
+        random ones took 1.5, 8.4, 2.7 and 8.4 s cold, 4-32 whole-record simulations, and take 1.1-3.1
+        s to the same optimum); ``nfev`` counts both stages.
 
     Raises
     ------
