@@ -106,8 +106,9 @@ def bound_after(df: pd.DataFrame, at: float, tissue: TissueModel, cal: Calibrati
 
 
 def _judged(truth: TissueModel) -> list[str]:
-    """The parameters a switch moves (c and k; Hunt-Crossley's k and b: its exponent n stays)."""
-    return ["k", "b"] if truth.model == "hunt-crossley" else list(truth.param_names)
+    """The parameters a switch moves, damping first: c and k (Hunt-Crossley: b and k; its exponent n
+    stays)."""
+    return ["b", "k"] if truth.model == "hunt-crossley" else list(truth.param_names)
 
 
 def _truth(truth: TissueModel) -> np.ndarray:
@@ -138,12 +139,10 @@ def ratio_at(h: pd.DataFrame, truth: TissueModel, crlb: np.ndarray, t: float) ->
     crlb = _bound_cols(truth, crlb)
     i = min(int(np.searchsorted(h.t.to_numpy(), t)), len(h) - 1)
     err = np.abs(h[_judged(truth)].to_numpy(float)[i] - _truth(truth))
-    j = _judged(truth)
-    ic, ik = (j.index("b"), j.index("k")) if truth.model == "hunt-crossley" else (0, 1)
-    return float(err[ic] / crlb[i, ic]), float(err[ik] / crlb[i, ik])
+    return float(err[0] / crlb[i, 0]), float(err[1] / crlb[i, 1])
 
 
-def _create(method: str):
+def create_method(method: str):
     """An estimator by name; NAME:MODEL for a model's filter (``ekf:hunt-crossley``)."""
     name, _, model = method.partition(":")
     return estimators.create(name, model=model) if model else estimators.create(name)
@@ -188,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                 crlbs = {}  # per row grid: a regression's rows stop short of the record's ends, a filter's do not
                 for m in methods:
                     t0 = time.perf_counter()
-                    h = run(_create(m), rec, calibration=cal, detect=det, bound=False)
+                    h = run(create_method(m), rec, calibration=cal, detect=det, bound=False)
                     wall = time.perf_counter() - t0
                     alarms = np.asarray(h.attrs.get("alarms_s", []), float)
                     false = alarms[alarms < at - LEAD]
@@ -204,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                     rc, rk = ratio_at(post.reset_index(drop=True), b, crlb, at + 0.2) if judged else (math.nan,) * 2
                     oc, ok = math.nan, math.nan
                     if judged:
-                        oracle = run(_create(m), after_switch(df, at)[1], calibration=cal, bound=False)
+                        oracle = run(create_method(m), after_switch(df, at)[1], calibration=cal, bound=False)
                         oc, ok = ratio_at(oracle, b, bound_after(df, at, b, cal, oracle.t.to_numpy()), at + 0.2)
                     rows.append({"switch": name, "loop": loop, "seed": seed, "method": m, "switch_s": at,
                                  "decided_s": decided, "false_alarms": int(false.size), "detected": bool(hits.size),

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import pandas as pd
 
-import estimators
+from benchmarks.bench_detection import create_method
 from estimators.calibration import calibrate
 from estimators.detect import Detector
 from estimators.runner import run
@@ -70,9 +70,7 @@ def main(argv: list[str] | None = None) -> int:
             cal = calibrate(rec, hold="cubic" if loop == "open-loop" else "zoh", fit=False)
             for m in methods:
                 t0 = time.perf_counter()
-                name, _, model = m.partition(":")  # "ekf:hunt-crossley": the estimator with that tissue model
-                est = estimators.create(name, model=model) if model else estimators.create(name)
-                h = run(est, rec, calibration=cal, detect=det, bound=False)
+                h = run(create_method(m), rec, calibration=cal, detect=det, bound=False)
                 alarms = h.attrs.get("alarms_s", [])
                 rows.append({"seed": seed, "loop": loop, "method": m, "duration_s": rec.duration,
                              "alarms": len(alarms), "alarm_times_s": ";".join(f"{x:.4f}" for x in alarms),

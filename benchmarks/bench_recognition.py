@@ -67,6 +67,7 @@ import numpy as np
 import pandas as pd
 
 import estimators
+from benchmarks.bench_detection import LEAD
 from estimators.calibration import calibrate
 from estimators.classify import _log_gauss, _model_terms, classify
 from estimators.detect import Detector
@@ -89,8 +90,6 @@ C_KV, K_KV = 3e-5, 8e-4  # N s/m, N/m
 SPREAD = 0.10
 #: Estimators of the tissue-switch records (each with change detection on its defaults).
 CHANGE_METHODS = ("rls", "kf", "ekf")
-#: An alarm up to this long before the switch is the switch's (bench_detection's), s.
-LEAD = 0.005
 #: Maxwell relaxation time of the Zener class, s.
 TAU_ZENER = 5e-3
 LOOPS = ("open", "closed")
