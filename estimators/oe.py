@@ -252,6 +252,58 @@ def _positive_start(w, cls: type[TissueModel]) -> np.ndarray:
     return np.array(out)
 
 
+#: Points per parameter of :func:`_scan_start` (about one per decade of the Kelvin-Voigt c range).
+SCAN_POINTS = 14
+
+
+def _scan_start(record: Record, g: GripperParams, cls: type[TissueModel], hold: str, sigma, nsub: int,
+                x0: np.ndarray, start: np.ndarray, unusable: np.ndarray, project: bool = True) -> np.ndarray:
+    """``start`` with each parameter the regression could not give (``unusable``: a non-positive or
+    non-finite estimate, e.g. the c of a nearly undamped sample) replaced by the minimum of a
+    :data:`SCAN_POINTS`-point log scan of its range, the others held.
+
+    Each point's cost is the weighted residual after the best initial jaw state (a linear least
+    squares on the state's sensitivity columns: variable projection). Without that projection
+    the guessed initial state's transient dominates and the cost falls monotonically towards the
+    smallest damping; with it the scan's minimum was within a factor of 1.3 of the truth on three
+    samples (c = 8.4e-11, 3.7e-9, 8.4e-6). One simulation with cheap sensitivities per point
+    (~16 ms on 5000 samples). From the middle of the range instead, the trust-region search
+    walked six decades: 41 simulations on the opening of a c = 8.4e-11 record. With
+    ``project=False`` (``x0`` already fitted, e.g. on the record's opening) the cost is the plain
+    residual, one simulation without sensitivities per point.
+    """
+    if not unusable.any():
+        return start
+    prob = _Problem(record, g, cls, hold, sigma, nsub, True, x0)
+    prob.sens_mode = "cheap" if project else "none"
+    b = LOG_BOUNDS[cls.model]
+    best = start.copy()
+    for i in np.flatnonzero(unusable):
+        lo, hi = b[cls.param_names[i]]
+        m = min(math.log(10.0), 0.05 * math.log(hi / lo))
+        logs = np.linspace(math.log(lo) + m, math.log(hi) - m, SCAN_POINTS)
+        costs = np.full(SCAN_POINTS, math.inf)
+        for j, lv in enumerate(logs):
+            trial = best.copy()
+            trial[i] = math.exp(lv)
+            th = np.concatenate([np.log(trial), x0 / prob.sc])
+            try:
+                r = prob.residuals(th)
+                if project and np.isfinite(r).all():
+                    J = prob.jacobian(th)[:, prob.np:]
+                    with np.errstate(all="ignore"):
+                        r = r - J @ np.linalg.lstsq(J, r, rcond=None)[0]
+            except (SolverError, np.linalg.LinAlgError):
+                continue
+            cost = float(np.dot(r, r))
+            if math.isfinite(cost):
+                costs[j] = cost
+        if not np.isfinite(costs).any():
+            continue
+        best[i] = math.exp(logs[int(np.argmin(costs))])
+    return best
+
+
 #: Exponents of the Hunt-Crossley starts (:func:`hc_starts`): the model's range [1, 2.5].
 HC_EXPONENTS = (1.1, 1.5, 2.0, 2.4)
 
@@ -442,7 +494,16 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         except (NotIdentifiableError, SolverError):
             pre = None  # the opening says too little on its own: the whole record's search as without
         if pre is not None and pre.converged:
-            start, start_state, nfev_pre = pre.params, pre.x0, pre.nfev
+            start, start_state, nfev_pre = pre.params.copy(), pre.x0, pre.nfev
+            # a parameter the opening cannot see (on its bound, or bounded to worse than 100 %) is
+            # scanned on the whole record: from the bound the search climbed 4 decades of k in 20
+            # whole-record simulations (paper sample 2, 7.7 s)
+            vague = np.array([name in pre.at_bound for name in cls.param_names])
+            with np.errstate(invalid="ignore"):
+                vague |= ~(np.sqrt(np.diag(pre.crlb)) < pre.params)
+            if vague.any() and cls.model == "kelvin-voigt":
+                start = _scan_start(record, g, cls, hold, pre.sigma_theta if sigma_theta is None else sigma_theta,
+                                    nsub, pre.x0, start, vague, project=False)
     x0_guess = _initial_state(record, nx)
     if start_state is not None:
         guess = np.asarray(start_state, float).ravel()
@@ -458,6 +519,8 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         if w is not None and cls.model != "kelvin-voigt":
             w = matched_start(cls.model, *w, typical_compression(record, g)) if np.all(w > 0) else None
         start = _positive_start(w if w is not None else [math.nan] * len(cls.param_names), cls)
+        if w is not None and cls.model == "kelvin-voigt":
+            start = _scan_start(record, g, cls, hold, sigma, nsub, x0_guess, start, ~(np.isfinite(w) & (w > 0)))
     else:
         start = _positive_start(np.asarray(start, float).ravel(), cls)
 
