@@ -21,7 +21,7 @@ seconds cannot hold a steady grip on the slow ones).
 Usage::
 
     python benchmarks/bench_adaptive_grip.py [--tissues 50] [--duration 3] [--force-max 1.5e-9] [--snr 40]
-                                             [--rate 10000] [--jobs 1] [--out results/adaptive_grip]
+                                             [--rate 10000] [--only 0,2] [--jobs 1] [--out results/adaptive_grip]
 """
 
 from __future__ import annotations
@@ -142,6 +142,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--snr", type=float, default=40.0, help="angle SNR, dB (default 40)")
     ap.add_argument("--rate", type=float, default=10_000.0, help="Hz (default 10000)")
     ap.add_argument("--controllers", default=",".join(CONTROLLERS), help=f"default {','.join(CONTROLLERS)}")
+    ap.add_argument("--only", default="", help="comma-separated tissue indices of the --tissues list to run "
+                    "(default all), e.g. the slow ones at a longer --duration")
     ap.add_argument("--slow", type=float, default=0.3, help="relaxation-time class boundary c/k, s (default 0.3)")
     ap.add_argument("--jobs", type=int, default=1, help="processes (default 1: the machine is shared)")
     ap.add_argument("--out", default="results/adaptive_grip", help="output folder (default results/adaptive_grip)")
@@ -150,8 +152,14 @@ def main(argv: list[str] | None = None) -> int:
 
     t0 = time.perf_counter()
     names = a.controllers.split(",")
+    try:
+        only = {int(v) for v in a.only.split(",") if v.strip()}
+    except ValueError:
+        ap.error(f"--only takes comma-separated tissue indices, got {a.only!r}")
+    if only and not only <= set(range(a.tissues)):
+        ap.error(f"--only: indices {sorted(only - set(range(a.tissues)))} are not below --tissues {a.tissues}")
     todo = [(i, tis, name, a.force_max, a.duration, a.rate, a.snr) for i, tis in enumerate(tissues(a.tissues))
-            for name in names]
+            for name in names if not only or i in only]
     print(f"{len(todo)} records ({a.tissues} tissues x {len(names)} controllers), {a.jobs} jobs", flush=True)
     rows = Parallel(n_jobs=a.jobs, verbose=5)(delayed(one_job)(*job) for job in todo)
     runs = pd.DataFrame(rows)
