@@ -352,13 +352,20 @@ def simulate_adaptive(tissue: TissueModel | TissueSchedule, ctrl: AdaptiveGrip, 
 
 
 def dithered_grip_status(ctrl: SafeGrip, t: np.ndarray, theta4: np.ndarray, tau_raw: np.ndarray, u: np.ndarray,
-                         f_min: float | None = None) -> dict:
+                         f_min: float | None = None, tones=None) -> dict:
     """:func:`~microgrip.controller.grip_status` over a final window whose halves each span a whole
     period of the dither's lowest tone ``f_min`` (Hz; at least the default tenth of the run): the
     torque drift it judges is then the controller's, not a slow tone's half-period. Pass the torque
-    without the dither where it is known (the adaptive grip's table)."""
+    without the dither where it is known (the adaptive grip's table). With the dither's ``tones``
+    (Hz) the window spans one period of the lowest (at most half the run) and the tones are fitted
+    out (see ``grip_status``): a record too short for two periods in its final half is judged too."""
     span = float(t[-1] - t[0])
     window = 0.1
+    if tones is not None and len(tones):
+        f_min = float(np.min(tones))
+        if f_min > 0 and span > 0:
+            window = min(0.5, max(window, 1.0 / (f_min * span)))
+        return grip_status(ctrl, t, theta4, tau_raw, u, window=window, tones=tones)
     if f_min is not None and f_min > 0 and span > 0:
         window = min(0.5, max(window, 2.0 / (f_min * span)))
     return grip_status(ctrl, t, theta4, tau_raw, u, window=window)

@@ -356,11 +356,16 @@ def closed_loop(ctrl: SafeGrip | OpenLoop, gripper: GripperParams | None = None,
 
 
 def grip_status(ctrl: SafeGrip, t: np.ndarray, theta4: np.ndarray, tau_raw: np.ndarray,
-                u: np.ndarray, tolerance: float = 0.05, window: float = 0.1) -> dict:
+                u: np.ndarray, tolerance: float = 0.05, window: float = 0.1, tones=None) -> dict:
     """Did the safe grip reach and *hold* ``th4_ref``? Judged over the final ``window`` (a fraction
     of the run) on the mean th4 (an excitation makes th4 oscillate on purpose) and on the drift of
     the torque: a viscous sample can hold th4 for a while only because jaw 2 keeps closing (creep),
     which is not a steady grip.
+
+    With ``tones`` (Hz, the excitation's frequencies) the window's th4 and torque are each fitted
+    by least squares with a line and a sine and cosine per tone: the mean is the line's value at
+    the window's middle and the drift its change over half the window, so a slow tone is not read
+    as drift (the window should then span a period of the lowest tone).
 
     Returns a dict with ``reached`` (bool), ``status`` ('reached' | 'unreachable' | 'creeping' |
     'not settled'), ``reason`` (a sentence), the final ``theta4`` and the fractions of that window
@@ -368,12 +373,21 @@ def grip_status(ctrl: SafeGrip, t: np.ndarray, theta4: np.ndarray, tau_raw: np.n
     """
     t = np.asarray(t)
     last = t >= t[-1] - window * (t[-1] - t[0])
-    err = abs(float(np.mean(theta4[last])) - ctrl.th4_ref)
-    on_target = err <= tolerance * abs(ctrl.th4_ref)
-    half = len(np.nonzero(last)[0]) // 2
     tau_last = tau_raw[last]
-    drift = abs(float(np.mean(tau_last[half:]) - np.mean(tau_last[:half])))
-    steady = drift <= tolerance * max(abs(float(np.mean(tau_last))), 1e-30)
+    if tones is not None and len(tones):
+        tl = t[last] - 0.5 * (t[last][0] + t[last][-1])
+        w = 2.0 * np.pi * np.asarray(tones, float)[None, :]
+        basis = np.column_stack([np.ones_like(tl), tl, np.cos(w * tl[:, None]), np.sin(w * tl[:, None])])
+        (th4_mean, _), (tau_mean, slope) = (np.linalg.lstsq(basis, y, rcond=None)[0][:2]
+                                            for y in (theta4[last], tau_last))
+        drift = abs(float(slope)) * 0.5 * float(tl[-1] - tl[0])
+    else:
+        half = len(np.nonzero(last)[0]) // 2
+        th4_mean, tau_mean = float(np.mean(theta4[last])), float(np.mean(tau_last))
+        drift = abs(float(np.mean(tau_last[half:]) - np.mean(tau_last[:half])))
+    err = abs(float(th4_mean) - ctrl.th4_ref)
+    on_target = err <= tolerance * abs(ctrl.th4_ref)
+    steady = drift <= tolerance * max(abs(float(tau_mean)), 1e-30)
     saturated = float(np.mean(np.abs(tau_last) >= ctrl.tau_max))
     # the guard holds u a few onset widths short of u_min (the integrator tracks the guard torque)
     guarded = float(np.mean(u[last] <= ctrl.u_min * (1.0 - 10 * GUARD_WIDTH)))
@@ -392,7 +406,8 @@ def grip_status(ctrl: SafeGrip, t: np.ndarray, theta4: np.ndarray, tau_raw: np.n
                   f"{rate:.2g} N m/s): a viscous sample creeps; no steady grip within the limits")
     else:
         status = "not settled"
-        reason = f"th4 = {theta4[-1]:.3g} rad has not settled at {ctrl.th4_ref:g} rad (run longer or retune)"
+        reason = (f"th4 = {float(th4_mean):.3g} rad (mean over the final {window:.0%} of the run) has not settled at "
+                  f"{ctrl.th4_ref:g} rad (run longer or retune)")
     return {"reached": bool(on_target and steady), "status": status, "reason": reason,
             "theta4_final": float(theta4[-1]), "th4_ref": ctrl.th4_ref,
             "saturated_fraction": saturated, "guard_fraction": guarded}

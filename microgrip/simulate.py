@@ -47,7 +47,7 @@ import pandas as pd
 import scipy.integrate
 from tqdm.auto import tqdm
 
-from .adaptive import AdaptiveGrip
+from .adaptive import AdaptiveGrip, dither_tones, dithered_grip_status
 from .controller import (
     CONTROLLER_STATES,
     OpenLoop,
@@ -55,11 +55,10 @@ from .controller import (
     check_sample_time,
     closed_loop,
     filter_zoh,
-    grip_status,
     safe_grip_core,
 )
 from .dynamics import accelerations_core, discrete_substeps
-from .errors import SolverError
+from .errors import SettingError, SolverError
 from .layout import N_JAW
 from .measure import Noise, apply_noise, unit_draws
 from .params import GripperParams, ParameterError, TissueSchedule
@@ -431,6 +430,16 @@ def _digital_control(loop, x, angle_noise, schedule):
     return states, tau, raw
 
 
+def _tones(sig) -> np.ndarray | None:
+    """Frequencies (Hz) of a sum-of-sines excitation, None for any other signal."""
+    try:
+        _, freq = dither_tones(sig)
+    except SettingError:
+        return None
+    freq = freq[freq > 0]
+    return freq if freq.size else None
+
+
 def _table(t, states, ctrl, g, schedule, cls, mode, sig_a, sig_b, engine, noise, rate_sensor,
            digital=None) -> pd.DataFrame:
     nx = N_JAW + cls.n_extra
@@ -463,7 +472,10 @@ def _table(t, states, ctrl, g, schedule, cls, mode, sig_a, sig_b, engine, noise,
         truth.update({f"{name}_true": P[:, j] for j, name in enumerate(cls.param_names)})
     if mode == 1:
         attrs["digital"] = digital is not None
-        attrs["grip"] = grip_status(ctrl, t, th4, raw, u)
+        # judged on the controller's own torque over whole periods of the excitation's lowest tone:
+        # on the raw torque a 2 Hz tone's half-period read as drift ('creeping', 'not settled' on the
+        # paper's first sample under the multisine input, which settles in ms)
+        attrs["grip"] = dithered_grip_status(ctrl, t, th4, raw - b_val, u, tones=_tones(ctrl.excitation))
     measured = (th2, th4) if digital is None else (digital["theta"][:, 0], digital["theta"][:, 1])
     df = pd.DataFrame({
         "t": t, "theta2": measured[0], "theta4": measured[1], "tau2": tau2, "tau4": tau4,

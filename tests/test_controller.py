@@ -121,3 +121,17 @@ def test_closed_loop_with_dt_feeds_the_angle_noise_back():
         closed_loop(sg)
     with pytest.raises(ParameterError, match="noise"):
         closed_loop(SafeGrip(), noise=table)
+
+
+@pytest.mark.parametrize("duration", [1.0, 4.0])
+def test_a_slow_tone_of_the_excitation_is_not_read_as_creep(duration):
+    # the paper's first sample settles in milliseconds (c/k = 3.4 ms); a 2 Hz tone in the excitation
+    # used to read as torque drift over the final window ('not settled' at 1 s, 'creeping' at 4 s)
+    from microgrip.signals import Multisine
+
+    sg = SafeGrip(excitation=Multisine(1e-11, 2.0, 200.0, 8, seed=0))
+    grip = simulate(paper_case(1), sg, duration=duration, rate=10_000).attrs["grip"]
+    assert grip["status"] == "reached", grip["reason"]
+    # ... while a sample that does creep (the second, c/k ~ 3400 s) still does, under the same excitation
+    grip = simulate(paper_case(2), sg, duration=duration, rate=10_000).attrs["grip"]
+    assert grip["status"] == "creeping", grip["reason"]
