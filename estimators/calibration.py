@@ -24,7 +24,11 @@ from microgrip.params import GripperParams
 from microgrip.records import Record
 from microgrip.validation import choice
 
-__all__ = ["calibrate"]
+__all__ = ["calibrate", "misfit", "MISFIT"]
+
+#: Residuals of the calibration's fit more than this many times the record's model-free noise floor
+#: (on either angle) mean the model does not explain the record (see :func:`misfit`).
+MISFIT = 2.0
 
 
 def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str | None = None,
@@ -93,3 +97,23 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
                        initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how)
+
+
+def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | None:
+    """RMS of the calibration's output-error residuals over the record's model-free noise floor,
+    per angle (theta2, theta4); None when the calibration holds no fit or a floor is zero.
+
+    Both measure the same white noise when the model explains the record: 0.96-1.01 on records of
+    the right model (simulated, and the control engine's digital grip). Above :data:`MISFIT` the
+    residuals hold something the model does not: noise on the torque columns (30-60 dB on tau2
+    gave 5-98 on theta4), other gripper constants, another tissue model, other units; the
+    estimates and their bounds then assume a model the record contradicts. Below 1 the floor is
+    the larger (signal left in the high-order differences of a coarsely sampled record): no
+    verdict.
+    """
+    if calibration.initial is None:
+        return None
+    floor = noise_floor(record)
+    if not all(f > 0 for f in floor):
+        return None
+    return (calibration.sigma_theta[0] / floor[0], calibration.sigma_theta[1] / floor[1])

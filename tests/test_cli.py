@@ -98,3 +98,31 @@ def test_reproduction_meets_the_paper_with_rls(tmp_path):
     assert list(saved.columns) == ["case", "method", "c_true", "k_true", "c_final", "k_final", "max_abs_err_c_5_10",
                                    "max_abs_err_k_5_10", "paper_err_c", "paper_err_k", "meets_paper"]
     assert (tmp_path / "case2_rls.png").stat().st_size > 10_000
+
+
+def test_estimate_warns_when_the_model_does_not_explain_the_record(tmp_path, capsys):
+    # the same record twice: as simulated (the fit's residuals are the noise: ratio ~1, no warning),
+    # and with 30 dB of white noise added to its tau2 column (the model, driven by the noisy
+    # torque, cannot explain the angles: a warning, the ratio in the sidecar)
+    import json
+
+    from estimators.calibration import MISFIT
+
+    sim = tmp_path / "sim.csv"
+    assert main(["simulate", "--case", "1", "--controller", "open-loop", "--input", "multisine", "--duration",
+                 "0.5", "--snr-db", "40", "--seed", "2", "--quiet", "--out", str(sim)]) == 0
+    df = pd.read_csv(sim)[["t", "theta2", "theta4", "tau2", "tau4"]]
+    noisy = df.copy()
+    rms = float(np.sqrt(np.mean(df.tau2 ** 2)))
+    noisy["tau2"] += np.random.default_rng(0).normal(0.0, rms * 10 ** (-30 / 20), len(df))
+    ratios = {}
+    for name, frame in (("clean", df), ("noisy", noisy)):
+        path = tmp_path / f"{name}.csv"
+        frame.to_csv(path, index=False)
+        capsys.readouterr()
+        assert main(["estimate", str(path), "--out", str(tmp_path / f"{name}_est.csv")]) == 0
+        out = capsys.readouterr().out
+        ratios[name] = json.loads((tmp_path / f"{name}_est.json").read_text())["residual_over_noise_floor"]
+        assert ("warning: the kelvin-voigt fit leaves residuals" in out) == (name == "noisy"), out
+    assert max(abs(r - 1.0) for r in ratios["clean"]) < 0.2
+    assert max(ratios["noisy"]) > MISFIT
