@@ -193,7 +193,7 @@ def run(args) -> int:
         print(f"warning: the {cal.model} fit leaves residuals {fit_ratio[0]:.3g} (theta2) and {fit_ratio[1]:.3g} "
               "(theta4) times the record's model-free noise floor: the record holds something the model does not "
               "explain (noise on the torque columns, other gripper constants: --gripper, another tissue model: "
-              "--model, other units); the estimates and their bounds assume the model")
+              "--model, ranked by microgrip select; other units); the estimates and their bounds assume the model")
     parts = []
     for p, v, sd, b, e in zip(names, values, stds, crlb, estimated, strict=True):
         if not e:
