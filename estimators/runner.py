@@ -137,9 +137,11 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         One row per estimator update: ``t`` (s), each parameter (SI), ``<p>_std``,
         ``cov_<p><q>``, the a priori residual as ``residual`` or ``residual_1``, ``residual_2``
         (N m for regression estimators, rad for angles), and ``<p>_crlb`` with ``bound``.
-        ``attrs`` holds ``estimator``, ``settings``, ``kind``, ``calibration``, ``floored`` (rows
-        whose std was raised to the bound) and, for regressions, ``joints``, ``derivatives`` and
-        ``audit``.
+        ``attrs`` holds ``estimator``, ``settings``, ``kind``, ``calibration``,
+        ``residual_over_noise_floor`` (:func:`estimators.calibration.misfit`: above
+        :data:`~estimators.calibration.MISFIT` the model does not explain the record), ``floored``
+        (rows whose std was raised to the bound) and, for regressions, ``joints``, ``derivatives``
+        and ``audit``.
     """
     if not isinstance(estimator, Estimator):
         raise SettingError(f"run needs an estimators.Estimator, got {show(estimator)}")
@@ -158,8 +160,11 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
     smooth = SmoothTorque.from_record(record.t, record.tau) if isinstance(estimator, StateEstimator) else None
     context = Context(gripper=g, dt=record.dt, theta0=(float(record.theta[0, 0]), float(record.theta[0, 1])),
                       calibration=calibration, smooth_torque=smooth)
+    from .calibration import misfit
+
     attrs = {"estimator": estimator.name or type(estimator).__name__, "settings": repr(estimator.settings),
-             "kind": estimator.kind, "calibration": calibration.to_dict()}
+             "kind": estimator.kind, "calibration": calibration.to_dict(),
+             "residual_over_noise_floor": misfit(record, calibration)}
     reg = None
     if isinstance(estimator, RegressionEstimator):
         # the caller's filter, else the one the estimator declares (None: the default), and the

@@ -83,7 +83,7 @@ def verdicts(names, values, crlb, threshold: float = IDENTIFIABLE_REL) -> dict[s
 
 def run(args) -> int:
     import estimators
-    from estimators.calibration import MISFIT, calibrate, misfit
+    from estimators.calibration import MISFIT, calibrate
     from estimators.runner import run as run_estimator
 
     from .. import __version__
@@ -172,7 +172,7 @@ def run(args) -> int:
         "identifiable": {p: bool(e and p not in unknown) for p, e in zip(names, estimated, strict=True)},
         "floored_to_bound_rows": int(hist.attrs.get("floored", 0)),
     }
-    fit_ratio = misfit(record, cal)
+    fit_ratio = hist.attrs.get("residual_over_noise_floor")
     if fit_ratio is not None:
         summary["residual_over_noise_floor"] = [float(r) for r in fit_ratio]
     bias = {p: float(last[f"{p}_bias"]) for p in names if f"{p}_bias" in hist.columns}
@@ -189,7 +189,8 @@ def run(args) -> int:
         for key in ("sigma_theta", "torque_hold"):
             if key in cal.how:
                 print(f"  {key}: {cal.how[key]}")
-    if fit_ratio is not None and max(fit_ratio) > MISFIT:
+    # (with --detect-changes the record may hold several tissues, which one fit cannot explain)
+    if fit_ratio is not None and max(fit_ratio) > MISFIT and detector is None:
         print(f"warning: the {cal.model} fit leaves residuals {fit_ratio[0]:.3g} (theta2) and {fit_ratio[1]:.3g} "
               "(theta4) times the record's model-free noise floor: the record holds something the model does not "
               "explain (noise on the torque columns, other gripper constants: --gripper, another tissue model: "
