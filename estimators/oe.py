@@ -245,11 +245,16 @@ def _positive_start(w, cls: type[TissueModel]) -> np.ndarray:
     b = LOG_BOUNDS[cls.model]
     out = []
     for v, p in zip(w, cls.param_names, strict=True):
-        lo, hi = b[p]
-        m = min(math.log(10.0), 0.05 * math.log(hi / lo))
-        out.append(float(np.clip(v, lo * math.exp(m), hi * math.exp(-m))) if np.isfinite(v) and v > 0
-                   else math.sqrt(lo * hi))
+        lo, hi = _start_range(*b[p])
+        out.append(float(np.clip(v, lo, hi)) if np.isfinite(v) and v > 0 else math.sqrt(b[p][0] * b[p][1]))
     return np.array(out)
+
+
+def _start_range(lo: float, hi: float) -> tuple[float, float]:
+    """Where a start may lie inside the bounds [lo, hi]: a decade in from each where the range allows,
+    else 5 % of the log range."""
+    m = min(math.log(10.0), 0.05 * math.log(hi / lo))
+    return lo * math.exp(m), hi * math.exp(-m)
 
 
 #: Points per parameter of :func:`_scan_start` (about one per decade of the Kelvin-Voigt c range).
@@ -279,9 +284,8 @@ def _scan_start(record: Record, g: GripperParams, cls: type[TissueModel], hold: 
     b = LOG_BOUNDS[cls.model]
     best = start.copy()
     for i in np.flatnonzero(unusable):
-        lo, hi = b[cls.param_names[i]]
-        m = min(math.log(10.0), 0.05 * math.log(hi / lo))
-        logs = np.linspace(math.log(lo) + m, math.log(hi) - m, SCAN_POINTS)
+        lo, hi = _start_range(*b[cls.param_names[i]])
+        logs = np.linspace(math.log(lo), math.log(hi), SCAN_POINTS)
         costs = np.full(SCAN_POINTS, math.inf)
         for j, lv in enumerate(logs):
             trial = best.copy()
