@@ -103,8 +103,9 @@ def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | No
     """RMS of the calibration's output-error residuals over the record's model-free noise floor,
     per angle (theta2, theta4); None when the calibration holds no fit or a floor is zero.
 
-    Both measure the same white noise when the model explains the record: 0.96-1.01 on records of
-    the right model (simulated, and the control engine's digital grip). Above :data:`MISFIT` the
+    Both measure the same white noise when the model explains the record: at most 1.08 on 108
+    records of the right model (``benchmarks/bench_misfit.py``: open loop and the digital grip,
+    30-60 dB, 2-10 kHz, both engines; median 0.99 and 0.91). Above :data:`MISFIT` the
     residuals hold something the model does not: noise on the torque columns (30-60 dB on tau2
     gave 5-98 on theta4), other gripper constants, another tissue model, other units; the
     estimates and their bounds then assume a model the record contradicts. Below 1 the floor is
