@@ -41,6 +41,16 @@ RIGID = 1e3
 PRIOR_C, PRIOR_K = 1e-1, 1e1
 #: the least fraction of a regressor's energy the bias compensation leaves
 KEEP = 0.05
+#: relative uncertainty of the noise moments the compensation subtracts (the angles' fourth
+#: differences estimate the noise variance to ~2.3 / sqrt(n); the linearised kinematics and a
+#: signal's own fourth differences add to it). Where the noise is a share r of a regressor's energy
+#: this puts ~COMP_REL r / (1 - r) of the parameter into the *reported* sigma (``c_std``, ``k_std``;
+#: exactly: COMP_REL times the estimate's change per unit relative error of the noise moments):
+#: at r = 0.945 a 1.5 % error in the noise level moved c by 26 % (a creeping sample, theta2 noise
+#: 3e-6 rad), 7 least-squares sigmas; at the compensation's floor (r >= 1 - KEEP) the parameter is
+#: not determined and its sigma is infinite. The law's box keeps the least-squares sigma (with
+#: ``box_floor``): budgeting this one made the grip too gentle to settle (see the README).
+COMP_REL = 0.05
 
 
 @_jit
@@ -132,6 +142,8 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     warm = int(math.ceil(ap[AP_WARM] / h))
     w0, w1 = 0.0, 0.0
     p00, p11 = math.inf, math.inf
+    sh0 = 0.0  # the noise's share of the c regressor's energy
+    e0, e1 = 0.0, 0.0  # the estimate's change per unit relative error of the noise moments
     have = False
     fref, gain = 0.0, 0.0
     tau_prev = 0.0
@@ -194,8 +206,11 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         a_out[k, A_GAIN] = gain
         a_out[k, A_CHAT] = w0 if have else math.nan
         a_out[k, A_KHAT] = w1 if have else math.nan
-        a_out[k, A_CSTD] = math.sqrt(p00) if have else math.nan
-        a_out[k, A_KSTD] = math.sqrt(p11) if have else math.nan
+        # at the compensation's floor c is not determined, and k (which takes up the viscous force the
+        # attenuated c leaves) with it: 7 sigmas off on a creeping sample otherwise
+        floored = not sh0 < 1.0 - KEEP
+        a_out[k, A_CSTD] = (math.inf if floored else math.hypot(math.sqrt(p00), COMP_REL * e0)) if have else math.nan
+        a_out[k, A_KSTD] = (math.inf if floored else math.hypot(math.sqrt(p11), COMP_REL * e1)) if have else math.nan
         a_out[k, A_KI] = ki
         a_out[k, A_FHAT] = math.nan
         # --- the estimator: this sample into the ring, the row M samples back ----------------------
@@ -269,6 +284,16 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
                         w1 = (b1 / d1 - rho * b0 / d0) / den / d1
                         p00 = ap[AP_KAPPA] / (q00 * den)
                         p11 = ap[AP_KAPPA] / (q11 * den)
+                        # d w / d(relative error of the noise moments) = Q^-1 (N w - N_b), all in the
+                        # normal equations' units (the compensation's own uncertainty, see COMP_REL)
+                        n00 = N[0, 0] / v[0] + N[1, 0] / v[1]
+                        n01 = N[0, 1] / v[0] + N[1, 1] / v[1]
+                        n11 = N[0, 2] / v[0] + N[1, 2] / v[1]
+                        r0 = n00 * w0 + n01 * w1 - (N[0, 3] / v[0] + N[1, 3] / v[1])
+                        r1 = n01 * w0 + n11 * w1 - (N[0, 4] / v[0] + N[1, 4] / v[1])
+                        e0 = abs((r0 / d0 - rho * r1 / d1) / den / d0)
+                        e1 = abs((r1 / d1 - rho * r0 / d0) / den / d1)
+                        sh0 = n00 / (A[0, 0] / v[0] + A[1, 0] / v[1])
                         have = True
         if k == n - 1:
             break

@@ -40,7 +40,9 @@ ESTIMATORS = ("rls",)
 #: Columns the adaptive grip adds to the digital safe grip's table (SI): the jaw-4 reference (rad),
 #: the static force reference (N, compression negative), the compression it implies at the estimate
 #: (m), the force bound the law budgets (N, magnitude), the dither's gain (0..1), the online
-#: estimate and its sigma (N s/m, N/m; NaN before the first), the estimate's force at the row's
+#: estimate and its sigma (N s/m, N/m; NaN before the first; the sigma includes the bias
+#: compensation's own uncertainty and is inf where the compensation is at its floor, i.e. where the
+#: angle noise is ~all of the damping regressor's energy), the estimate's force at the row's
 #: time (N; the regression lags the smoothing window's half, Differentiator().margin samples) and the
 #: scheduled integral gain (N m/(rad s)).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",

@@ -9,7 +9,7 @@ from microgrip.adaptive import ADAPTIVE_COLUMNS, AdaptiveGrip, dithered_grip_sta
 from microgrip.cli import main
 from microgrip.controller import SafeGrip
 from microgrip.errors import MicrogripError, SettingError
-from microgrip.measure import Noise
+from microgrip.measure import ChannelNoise, Noise
 from microgrip.params import Tissue
 from microgrip.signals import Chirp, Sine
 from microgrip.simulate import simulate
@@ -119,3 +119,18 @@ def test_cli_bad_settings_one_line_exit_2(tmp_path, capsys, argv, needle):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and needle in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("sigma2", [3e-6, 1.3e-5])
+def test_the_online_sigma_covers_a_creeping_sample(sigma2):
+    # a creeping sample (c/k = 5.4 s) with much noise on theta2: the damping regressor's energy is
+    # 94.5 % (3e-6 rad) and 98.4 % (1.3e-5 rad) noise. The least-squares sigma put c 6.6 and 214
+    # sigmas off; with the compensation's own uncertainty the error is within 3 sigma, and at the
+    # compensation's floor neither c nor k is claimed at all
+    tis = Tissue(c=9.656e-4, k=1.7735e-4)
+    noise = Noise(theta2=ChannelNoise(sigma=sigma2), theta4=ChannelNoise(sigma=3e-8), seed=1)
+    last = simulate(tis, AdaptiveGrip(force_max=F), duration=3.0, rate=10_000, noise=noise).iloc[-1]
+    for p in ("c", "k"):
+        err, sd = last[f"{p}_hat"] - getattr(tis, p), last[f"{p}_std"]
+        assert sd == np.inf or abs(err) <= 3 * sd, (p, err, sd)
+    assert (last.c_std == np.inf) == (sigma2 > 1e-5)
