@@ -472,9 +472,9 @@ def _table(t, states, ctrl, g, schedule, cls, mode, sig_a, sig_b, engine, noise,
         truth.update({f"{name}_true": P[:, j] for j, name in enumerate(cls.param_names)})
     if mode == 1:
         attrs["digital"] = digital is not None
-        # judged on the controller's own torque over whole periods of the excitation's lowest tone:
-        # on the raw torque a 2 Hz tone's half-period read as drift ('creeping', 'not settled' on the
-        # paper's first sample under the multisine input, which settles in ms)
+        # judged on the controller's own torque, the excitation's tones fitted out over a period of
+        # the lowest: on the raw torque a 2 Hz tone's half-period read as drift ('creeping', 'not
+        # settled' on the paper's first sample under the multisine input, which settles in ms)
         attrs["grip"] = dithered_grip_status(ctrl, t, th4, raw - b_val, u, tones=_tones(ctrl.excitation))
     measured = (th2, th4) if digital is None else (digital["theta"][:, 0], digital["theta"][:, 1])
     df = pd.DataFrame({
