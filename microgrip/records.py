@@ -252,6 +252,7 @@ class TorqueRecord:
 
 
 # ------------------------------------------------------------------------------------ reading
+_EXCEL_SEP = re.compile(r"^sep=.?$", re.IGNORECASE)
 _DELIMITER_NAMES = {",": "comma", ";": "semicolon", "\t": "tab", "|": "bar", " ": "space"}
 
 
@@ -326,6 +327,10 @@ def _read_table(path: str | Path, what: str) -> tuple[pd.DataFrame, str]:
     if not lines:
         raise InputError(f"{p}: the file is empty ({what} needs a header line and data rows)")
     header = lines[0].split("#", 1)[0]
+    excel = _EXCEL_SEP.match(header.strip())
+    if excel:  # Excel's "sep=;" line names the delimiter; it is not the header (not guessed past: refused)
+        raise InputError(f"{p}: the first line {header.strip()!r} is Excel's delimiter hint, not a header; delete "
+                         "that line so that the file starts with the column names")
     sep = _header_delimiter(header, p)
     names = _header_names(header, sep)
     counts = Counter(names)
@@ -367,6 +372,8 @@ def _not_a_number(where: str, name: str, row: int, text: str, sep: str | None) -
     hint = ""
     if text == "":
         hint = " (an empty field: fill it, or drop the row)"
+    elif text.strip('"').strip() == name:
+        hint = " (a second header line: were two files joined? keep the first header only)"
     elif _DECIMAL_COMMA.match(text) and sep != ",":
         hint = " (a decimal comma: write numbers with a decimal point, 0.5 not 0,5)"
     else:
@@ -392,7 +399,8 @@ def _numeric(df: pd.DataFrame, name: str, where: str, sep: str | None = None) ->
     if pd.api.types.is_numeric_dtype(dtype):
         vals = col.to_numpy(dtype=float, na_value=np.nan)
     else:
-        text = col.astype(str).str.strip()
+        # a missing cell (None, pd.NA, a short CSV row) is an empty field, not the text 'nan'
+        text = col.astype(str).str.strip().where(col.notna().to_numpy(), "")
         vals = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
         bad = np.isnan(vals) & ~text.str.lower().isin(_NA_TEXT).to_numpy()
         if bad.any():
@@ -528,11 +536,17 @@ def record_from_frame(data: pd.DataFrame, *, gripper: GripperParams | None = Non
     return _record(data, gripper, source, None)
 
 
+_UNIT_SUFFIX = re.compile(r"\s*[\(\[].*$")
+
+
 def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -> Record:
     g = gripper if gripper is not None else GripperParams()
     if not isinstance(data, pd.DataFrame):
         raise InputError(f"a record must be a pandas DataFrame with columns {', '.join(MEASURED_COLUMNS)}, "
                          f"got {type(data).__name__}")
+    if isinstance(data.columns, pd.MultiIndex):
+        raise InputError(f"{source}: the columns are a MultiIndex ({data.columns.nlevels} level(s)); give one level "
+                         f"named {', '.join(MEASURED_COLUMNS)}, e.g. data.columns.get_level_values(0)")
     cols = [c.strip() if isinstance(c, str) else str(c) for c in data.columns]
     dup = sorted(c for c, k in Counter(cols).items() if k > 1)
     if dup:
@@ -540,9 +554,14 @@ def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -
     frame = data if cols == list(data.columns) else data.set_axis(cols, axis=1)
     missing = [c for c in MEASURED_COLUMNS if c not in cols]
     if missing:
-        stripped = {c.strip().lower(): c for c in cols}
+        # a near miss: other case, spaces, or a unit in the name ("t (s)", "theta2 [rad]")
+        stripped = {_UNIT_SUFFIX.sub("", c).strip().lower(): c for c in cols}
         near = [stripped[m] for m in missing if m in stripped]
-        hint = f" (found {', '.join(map(repr, near))}: check spelling and spaces)" if near else ""
+        hint = (f" (found {', '.join(map(repr, near))}: name the columns exactly {', '.join(MEASURED_COLUMNS)}, "
+                "lower case, no units in the name)") if near else ""
+        index = [str(n) for n in data.index.names if n is not None and str(n).strip() in missing]
+        if index:
+            hint += f" ({', '.join(index)} is the frame's index: data.reset_index() makes it a column)"
         shown = ", ".join(c if len(c) <= 30 else c[:27] + "..." for c in cols[:12])
         raise InputError(f"{source}: missing column(s) {', '.join(missing)}; a measurement record needs "
                          f"{', '.join(MEASURED_COLUMNS)} (s, rad, rad, N m, N m){hint}; it has "

@@ -175,3 +175,30 @@ def test_output_folder(tmp_path):
 
 def test_jitter_tolerance_is_stated():
     assert 0 < TIME_JITTER < 0.5
+
+
+@pytest.mark.parametrize("change, needle", [
+    (lambda d: d.set_axis(pd.MultiIndex.from_tuples([(c, "x") for c in d.columns]), axis=1), "MultiIndex"),
+    (lambda d: d.set_index("t"), "reset_index"),
+    (lambda d: d.rename(columns={"t": "t (s)", "theta2": "Theta2 [rad]"}), "no units in the name"),
+    (lambda d: d.assign(tau4=None), "empty field"),  # a missing cell is not the text 'nan'
+    (lambda d: d.assign(tau4=d.tau4.astype(object).where(d.index != 7, pd.NA)), "row 8: '' is not a number"),
+])
+def test_odd_frames_get_a_hint(change, needle):
+    with pytest.raises(InputError) as exc:
+        record_from_frame(change(frame()))
+    msg = str(exc.value)
+    assert needle in msg, msg
+    assert "'nan' is not a number" not in msg
+    assert "\n" not in msg
+
+
+@pytest.mark.parametrize("make, needle", [
+    (lambda text: "sep=,\n" + text, "Excel's delimiter hint"),
+    (lambda text: text + text, "second header line"),
+])
+def test_odd_csv_files_get_a_hint(tmp_path, make, needle):
+    path = tmp_path / "r.csv"
+    path.write_text(make(frame().to_csv(index=False)))
+    with pytest.raises(InputError, match=needle):
+        read_record(path)
