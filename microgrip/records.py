@@ -728,11 +728,13 @@ def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[
                 os.replace(tmp, path)
                 if not existed:
                     placed.append(path)
-        except OSError as exc:
+        except BaseException as exc:  # an OS error, or Ctrl-C / SIGTERM between two renames
             for q in placed:  # all or nothing: the outputs already renamed go again
                 with _suppress_os():
                     q.unlink()
-            raise SettingError(f"{what} {path}: cannot write ({_reason(exc)})") from None
+            if isinstance(exc, OSError):
+                raise SettingError(f"{what} {path}: cannot write ({_reason(exc)})") from None
+            raise
     finally:
         for tmp, _ in staged:
             with _suppress_os():
@@ -852,13 +854,15 @@ def staged_folder(path: str | Path, *, what: str = "output folder",
                 os.replace(f, target)
                 if not existed:
                     placed.append(target)
-        except OSError as exc:
+        except BaseException as exc:  # an OS error, or Ctrl-C / SIGTERM while moving the files
             for q in placed:
                 with _suppress_os():
                     shutil.rmtree(q) if q.is_dir() else q.unlink()
             for a in created:  # innermost first
                 with _suppress_os():
                     a.rmdir()
-            raise SettingError(f"{what} {p}: cannot write ({_reason(exc)})") from None
+            if isinstance(exc, OSError):
+                raise SettingError(f"{what} {p}: cannot write ({_reason(exc)})") from None
+            raise
     finally:
         shutil.rmtree(stage, ignore_errors=True)

@@ -194,6 +194,31 @@ def test_estimate_writes_both_outputs_or_neither(tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == []
 
 
+@pytest.mark.parametrize("staged", [False, True], ids=["write_all", "staged_folder"])
+def test_ctrl_c_between_two_renames_takes_the_first_output_away(tmp_path, monkeypatch, staged):
+    """Both outputs or neither, also when the interruption falls between the two renames."""
+    from microgrip import records
+
+    real = os.replace
+    calls = []
+
+    def interrupted(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(src, dst)
+
+    monkeypatch.setattr(records.os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        if staged:
+            with records.staged_folder(tmp_path / "out") as stage:
+                (stage / "a.csv").write_text("1\n")
+                (stage / "b.csv").write_text("2\n")
+        else:
+            records.write_all([(pd.DataFrame({"t": [0.0]}), tmp_path / "e.csv"), ({"a": 1}, tmp_path / "e.json")])
+    assert len(calls) == 2
+    assert os.listdir(tmp_path) == []
+
 def test_two_outputs_with_one_name_are_refused(tmp_path):
     from microgrip.records import write_all
 
