@@ -260,6 +260,21 @@ def test_sigterm_during_a_write_removes_the_temporary_file(tmp_path, monkeypatch
     assert signal.getsignal(signal.SIGTERM) is before  # restored
 
 
+def test_a_closed_stdout_pipe_is_not_a_traceback(tmp_path):
+    """microgrip simulate ... | head -0: the output is written, then exit 141 (SIGPIPE's) with no traceback."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # the reader has gone before anything is printed
+    out = tmp_path / "sim.csv"
+    try:
+        proc = subprocess.run([sys.executable, "-m", "microgrip.cli", "simulate", "--duration", "0.01", "--quiet",
+                               "--out", str(out)], stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=300,
+                              cwd=Path(__file__).resolve().parents[1])
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 141, proc.stderr
+    assert proc.stderr == ""
+    assert out.is_file() and out.stat().st_size > 0
+
 @pytest.mark.filterwarnings("ignore")  # scipy's ODEintWarning: the library call, outside the CLI
 def test_solver_failures_are_solver_errors():
     from microgrip.controller import OpenLoop

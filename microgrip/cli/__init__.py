@@ -75,9 +75,21 @@ def _quiet_libraries():
             os.environ["PYTHONWARNINGS"] = saved_env
 
 
+def _stdout_to_devnull() -> None:
+    """Point fd 1 at /dev/null, so that the interpreter's final flush of a closed pipe is silent."""
+    if sys.stdout is None:
+        return
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):  # not a real file (captured, replaced): nothing to flush
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code (0, 2 or 3; 130 when interrupted, 143 when
-    terminated)."""
+    terminated, 141 when standard output is a pipe whose reader has gone)."""
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         with _quiet_libraries():
@@ -96,6 +108,11 @@ def main(argv: list[str] | None = None) -> int:
     except _Terminated:
         print("microgrip: terminated; no output written", file=sys.stderr)
         return 143
+    except BrokenPipeError:
+        # stdout's reader went away (microgrip ... | head): the outputs are written (before any
+        # report is printed); what a SIGPIPE would end: quietly, 128 + 13, and no flush at exit
+        _stdout_to_devnull()
+        return 141
     except KeyboardInterrupt:
         print("microgrip: interrupted; no output written", file=sys.stderr)
         return 130
