@@ -154,6 +154,7 @@ def make_workspace(ws: Path) -> Path:
     _toml(ws, "tissue_str.toml", '[tissue]\nc = "1e-5"\nk = 1e-3\n')
     _toml(ws, "i2_tiny.toml", "[gripper]\nI2 = 1e-300\n")
     _toml(ws, "c2_huge.toml", "[gripper]\nc2 = 1e300\n")
+    _toml(ws, "k2_huge.toml", "[gripper]\nk2 = 1e300\n")
     (ws / "folder.toml").mkdir()
     # grid files
     grids = {
@@ -295,6 +296,12 @@ CASES: tuple[Case, ...] = (
     _c("simulate c2 = 1e300 (fast)", "solver", *SIM, "--gripper", "c2_huge.toml", "--out", "o.csv"),
     _c("simulate c2 = 1e300 (control)", "solver", "simulate", "--duration", "0.001", "--quiet", "--engine",
        "control", "--gripper", "c2_huge.toml", "--out", "o.csv"),
+    _c("simulate k2 = 1e300 (no sensor samples it)", "plausibility", *SIM, "--gripper", "k2_huge.toml", "--out",
+       "o.csv", needle=("resonates", "k2"), forbid=("inf Hz is needed",)),
+    _c("design k2 = 1e300", "plausibility", "design", "--c", "3e-5", "--k", "8e-4", "--duration", "0.05",
+       "--gripper", "k2_huge.toml", "--out", "d.csv", needle=("resonates", "k2")),
+    _c("estimate k2 = 1e300", "plausibility", *EST, "--gripper", "k2_huge.toml", "--out", "o.csv",
+       needle=("resonates", "k2")),
     # -- TOML of the wrong shape -------------------------------------------------------------------------
     *(_c(f"{cmd} --gripper {f}", "toml", *(SIM if cmd == "simulate" else EST), "--gripper", f, "--out", "o.csv",
          needle=(f,), forbid=("no such file",) if f == "folder.toml" else ())

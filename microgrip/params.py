@@ -32,12 +32,17 @@ __all__ = [
     "paper_case",
     "load_toml",
     "ParameterError",
+    "MAX_RESONANCE_HZ",
 ]
 
 
 #: A physically impossible or malformed parameter (the message names the field). The historical
 #: name of :class:`~microgrip.errors.SettingError`, kept so that existing ``except`` clauses work.
 ParameterError = SettingError
+
+#: Highest jaw resonance a gripper may have, Hz: half of :data:`microgrip.records.MAX_RATE`, the
+#: fastest sensor (a record must sample at twice it). Beyond it the constants are in the wrong units.
+MAX_RESONANCE_HZ = 5e8
 
 #: The paper's Kelvin-Voigt sample (c N s/m, k N/m); see :class:`microgrip.tissue.KelvinVoigt`.
 Tissue = KelvinVoigt
@@ -95,6 +100,15 @@ class GripperParams:
                 f"GripperParams.l ({self.l:g} m) is too short: jaws of length l cannot bridge "
                 f"d - u_hat = {self.d - self.u_hat:g} m (need 2 l > d - u_hat)"
             )
+        for jaw, k, inertia in (("2", self.k2, self.I2), ("4", self.k4, self.I4)):
+            with np.errstate(all="ignore"):
+                f = float(np.sqrt(np.float64(k) / inertia) / (2 * math.pi))
+            if not f <= MAX_RESONANCE_HZ:
+                raise SettingError(
+                    f"GripperParams: jaw {jaw} resonates at {f:.3g} Hz (sqrt(k{jaw} / I{jaw}) / 2 pi with k{jaw} = "
+                    f"{k:g} N m/rad, I{jaw} = {inertia:g} kg m^2), beyond what any sensor can sample (at most "
+                    f"{MAX_RESONANCE_HZ:.0e} Hz): check k{jaw} and I{jaw} (SI units)"
+                )
 
     @property
     def th2_hat(self) -> float:

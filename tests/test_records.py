@@ -202,3 +202,13 @@ def test_odd_csv_files_get_a_hint(tmp_path, make, needle):
     path.write_text(make(frame().to_csv(index=False)))
     with pytest.raises(InputError, match=needle):
         read_record(path)
+
+
+@pytest.mark.parametrize("field, value", [("k2", 1e300), ("I4", 1e-300)])
+def test_a_gripper_no_sensor_can_sample_is_refused(field, value):
+    from microgrip.params import MAX_RESONANCE_HZ
+    from microgrip.records import MAX_RATE
+
+    assert MAX_RESONANCE_HZ == MAX_RATE / 2  # a record samples at least twice the jaws' resonance
+    with pytest.raises(SettingError, match=r"resonates at .* Hz.*check k\d and I\d"):
+        GripperParams(**{field: value})
