@@ -334,6 +334,11 @@ CASES: tuple[Case, ...] = (
     _c("simulate --c -1e-5 --k 1e-3", "numbers", *SIM, "--c", "-1e-5", "--k", "1e-3", "--out", "o.csv"),
     _c("simulate --c without --k", "numbers", *SIM, "--c", "1e-5", "--out", "o.csv", needle=("--k",)),
     _c("simulate --case 4", "numbers", *SIM, "--case", "4", "--out", "o.csv", needle=("case",)),
+    *(_c(f"design {' '.join(a)}", "numbers", "design", "--c", "3e-5", "--k", "8e-4", "--duration", "0.05", *a,
+         "--out", "d.csv", needle=need)
+      for a, need in ((("--duration", "1e6"), ("samples",)), (("--rate", "1e300"), ("rate",)),
+                      (("--rate", "2e9"), ("rate",)), (("--theta-max", "1e-300"), ("theta_max",)),
+                      (("--u-min", "-1e-300"), ("u_min",)))),
     # -- sampling: simulate refuses what estimate would refuse --------------------------------------
     _c("simulate 6 samples", "sampling", "simulate", "--quiet", "--duration", "0.0005", "--out", "o.csv",
        needle=("10",)),

@@ -64,7 +64,7 @@ from .integrate import default_substeps, simulate_record
 from .kinematics import deformation_core, deformation_gp_core
 from .layout import GP_I2, GP_K2
 from .params import GripperParams
-from .records import angle_limit, min_rate, torque_limit
+from .records import MAX_RATE, MAX_SAMPLES, angle_limit, min_rate, n_samples, torque_limit
 from .signals import Multisine, Replay, Signal
 from .tissue import TissueModel
 from .validation import choice, flag, integer, number, pair, show
@@ -1132,10 +1132,16 @@ def _check_settings(tissue, duration, rate, gripper, limits):
     if rate < r_min:
         raise SettingError(f"design-excitation: rate {rate:g} Hz cannot resolve the jaw resonance: it must be at least "
                            f"{r_min:.4g} Hz (twice the jaws' natural frequency)")
-    n = int(round(duration * rate)) + 1
+    if rate > MAX_RATE:
+        raise SettingError(f"design-excitation: rate {rate:g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
+                           "Hz)")
+    n = n_samples(duration, rate)
     if n < 10:
         raise SettingError(f"design-excitation: {duration:g} s at {rate:g} Hz gives {n} samples; at least 10 are "
                            "needed")
+    if n > MAX_SAMPLES:  # the design simulates the record, several times: it must fit in memory
+        raise SettingError(f"design-excitation: {duration:g} s at {rate:g} Hz gives {n:.4g} samples, more than the "
+                           f"{MAX_SAMPLES - 1:.0e} one simulation holds: shorten the duration or lower the rate")
     if not isinstance(limits, Limits):
         raise SettingError(f"design-excitation: limits must be a Limits, got {show(limits)}")
     return duration, rate
@@ -1158,6 +1164,10 @@ def _static_limit(tissue, g, limits) -> float:
     top = limits.tau_max * (1.0 - 1e-9)
     if slack(top) >= 0:
         return top
+    if slack(1e-6 * top) < 0:  # even a millionth of the torque limit breaks a limit: nothing to search
+        raise SettingError(f"design-excitation: no excitation can satisfy the limits: a closing torque of "
+                           f"{1e-6 * top:.3g} N m alone breaks the compression limit u_min = {limits.u_min:g} m or "
+                           f"the angle limit theta_max = {hi[2]:.3g} rad: loosen them")
     return scipy.optimize.brentq(slack, 1e-6 * top, top, xtol=1e-24, rtol=1e-10)
 
 
