@@ -176,6 +176,8 @@ def run(args) -> int:
     if args.hold is not None and not args.torque and args.controller == "open-loop":
         raise SettingError("--hold applies to a --torque replay, or to the safe grip (--hold zoh: a digital "
                            "controller)")
+    if args.input == "none" and args.amplitude is not None:
+        raise SettingError("--amplitude sets the excitation's size, and --input none has none: drop one of them")
     if args.force_max is not None and args.controller != "adaptive-grip":
         raise SettingError("--force-max sets the adaptive grip's force limit: add --controller adaptive-grip")
     if args.controller == "adaptive-grip":
@@ -183,6 +185,10 @@ def run(args) -> int:
     elif args.torque:
         if args.controller == "safe-grip":
             raise SettingError("--torque replays recorded torques in open loop; drop --controller safe-grip")
+        shaped = [o for o, v in (("--input", args.input), ("--amplitude", args.amplitude)) if v is not None]
+        if shaped:
+            raise SettingError(f"--torque replays the file's torques as they are: drop {' and '.join(shaped)} (they "
+                               "shape a generated excitation)")
         rec = read_torques(args.torque, gripper=g)
         if rec.t[0] > 0.0 or rec.t[-1] < args.duration:
             raise SettingError(f"--torque {args.torque} covers t = {rec.t[0]:g}..{rec.t[-1]:g} s, not the simulated "
