@@ -112,6 +112,7 @@ def make_workspace(ws: Path) -> Path:
     rec.assign(theta2=np.degrees(rec.theta2) * 1e3).to_csv(ws / "degrees.csv", index=False)
     rec.assign(tau2=rec.tau2 * 1e10).to_csv(ws / "big_torque.csv", index=False)
     rec.iloc[:5].to_csv(ws / "five.csv", index=False)
+    rec.iloc[:10].to_csv(ws / "ten.csv", index=False)
     rec.rename(columns={"theta2": "Theta2 "}).to_csv(ws / "renamed.csv", index=False)
     (ws / "dup_col.csv").write_text(lines[0] + ",t\n" + "\n".join(ln + ",0" for ln in lines[1:]) + "\n")
     rec.to_csv(ws / "decimal_comma.csv", sep=";", decimal=",", index=False)
@@ -155,6 +156,10 @@ def make_workspace(ws: Path) -> Path:
     _toml(ws, "i2_tiny.toml", "[gripper]\nI2 = 1e-300\n")
     _toml(ws, "c2_huge.toml", "[gripper]\nc2 = 1e300\n")
     _toml(ws, "k2_huge.toml", "[gripper]\nk2 = 1e300\n")
+    lib = '[tissue.a]\nmodel = "kelvin-voigt"\nc = 3e-5\nk = 8e-4\nspread = 0.1\n'
+    _toml(ws, "lib.toml", lib + lib.replace(".a]", ".b]").replace("3e-5", "1e-5"))
+    _toml(ws, "lib_empty_label.toml", lib.replace(".a]", '.""]'))
+    _toml(ws, "lib_bool.toml", lib.replace("c = 3e-5", "c = true"))
     (ws / "folder.toml").mkdir()
     # grid files
     grids = {
@@ -302,6 +307,12 @@ CASES: tuple[Case, ...] = (
        "--gripper", "k2_huge.toml", "--out", "d.csv", needle=("resonates", "k2")),
     _c("estimate k2 = 1e300", "plausibility", *EST, "--gripper", "k2_huge.toml", "--out", "o.csv",
        needle=("resonates", "k2")),
+    _c("classify: a record too short for any fit", "plausibility", "classify", "ten.csv", "--library", "lib.toml",
+       "--out", "o.csv", expect=frozenset({3}), needle=("no class", "samples")),
+    *(_c(f"classify --library {f}", "toml", "classify", "rec.csv", "--library", f, "--out", "o.csv", needle=need,
+         forbid=forbid)
+      for f, need, forbid in (("lib_empty_label.toml", ("empty label",), ()),
+                              ("lib_bool.toml", ("c must be a number",), ("]: lib_bool.toml",)))),
     # -- TOML of the wrong shape -------------------------------------------------------------------------
     *(_c(f"{cmd} --gripper {f}", "toml", *(SIM if cmd == "simulate" else EST), "--gripper", f, "--out", "o.csv",
          needle=(f,), forbid=("no such file",) if f == "folder.toml" else ())
@@ -331,6 +342,12 @@ CASES: tuple[Case, ...] = (
       for v in ("0", "-5", "1e300", "inf")),
     *(_c(f"simulate --amplitude {v}", "numbers", *SIM, "--amplitude", v, "--out", "o.csv", needle=("amplitude",))
       for v in ("-1e-11", "nan", "0")),
+    _c("simulate --torque --input sine (ignored)", "numbers", *SIM, "--torque", "tq.csv", "--input", "sine", "--out",
+       "o.csv", needle=("--torque", "--input")),
+    _c("simulate --torque --amplitude (ignored)", "numbers", *SIM, "--torque", "tq.csv", "--amplitude", "1e-11",
+       "--out", "o.csv", needle=("--torque", "--amplitude")),
+    _c("simulate --input none --amplitude", "numbers", *SIM, "--controller", "open-loop", "--input", "none",
+       "--amplitude", "1e-11", "--out", "o.csv", needle=("--amplitude", "none")),
     _c("simulate --c -1e-5 --k 1e-3", "numbers", *SIM, "--c", "-1e-5", "--k", "1e-3", "--out", "o.csv"),
     _c("simulate --c without --k", "numbers", *SIM, "--c", "1e-5", "--out", "o.csv", needle=("--k",)),
     _c("simulate --case 4", "numbers", *SIM, "--case", "4", "--out", "o.csv", needle=("case",)),

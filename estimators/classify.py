@@ -45,7 +45,7 @@ from .library import Library
 from .oe import OEFit, fit_output_error
 from .select import MODEL_NAMES, _start
 
-__all__ = ["classify", "Recognition", "DECIDE", "MODEL_MARGIN", "OUTSIDE", "checkpoints"]
+__all__ = ["classify", "Recognition", "NO_FIT", "DECIDE", "MODEL_MARGIN", "OUTSIDE", "checkpoints"]
 
 #: Top posterior needed to name a class (else 'undecided').
 DECIDE = 0.9
@@ -53,6 +53,8 @@ DECIDE = 0.9
 MODEL_MARGIN = 20.0
 #: Probability content of a class's region (outside it for every class: 'unknown').
 OUTSIDE = 0.999
+#: The reason of a checkpoint at which no class's model could be fitted (probability NaN).
+NO_FIT = "no class's model could be fitted to the data so far"
 #: Most simulations of one output-error fit at a checkpoint.
 FIT_BUDGET = 30
 #: Times a fit that spent its budget unconverged is continued (:func:`_fit`).
@@ -210,7 +212,7 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
         if np.all(np.isinf(logev)):
             prob[r] = np.nan
             lab.append("undecided")
-            why.append("no class's model could be fitted to the data so far")
+            why.append(NO_FIT)
             continue
         w = np.exp(logev - np.max(logev))
         prob[r] = w / w.sum()

@@ -76,6 +76,8 @@ class Library:
 
 def _class(path: str, label: str, table) -> TissueClass:
     where = f"{path}: [tissue.{label}]"
+    if not label.strip():
+        raise InputError(f"{path}: a class has an empty label ([tissue.\"{label}\"]); name it, e.g. [tissue.liver]")
     if not isinstance(table, dict):
         raise InputError(f"{where} must be a table of model, parameters and spread")
     model = table.get("model")
@@ -90,9 +92,9 @@ def _class(path: str, label: str, table) -> TissueClass:
     missing = [p for p in (*cls.param_names, "spread") if p not in table]
     if missing:
         raise InputError(f"{where}: missing {', '.join(missing)} (SI units; spread is relative)")
-    try:
-        spread = number(f"{where}: spread", table["spread"], positive=True, hi=10.0, error=InputError)
-        values = [number(f"{where}: {p}", table[p], positive=True, error=InputError) for p in cls.param_names]
+    try:  # each message gets ``where`` once, below
+        spread = number("spread", table["spread"], positive=True, hi=10.0, error=InputError)
+        values = [number(p, table[p], positive=True, error=InputError) for p in cls.param_names]
         tissue = cls(*values)
     except MicrogripError as exc:
         raise InputError(f"{where}: {exc}") from None

@@ -18,9 +18,10 @@ def add_parser(sub) -> None:
 
 def run(args) -> int:
     from estimators.calibration import calibrate
-    from estimators.classify import classify
+    from estimators.classify import NO_FIT, classify
     from estimators.library import load_library
 
+    from ..errors import NotIdentifiableError
     from ..params import GripperParams, load_toml
     from ..records import check_output, read_record, write_csv
 
@@ -32,6 +33,9 @@ def run(args) -> int:
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
     rec = classify(record, library, gripper, hold=cal.hold)
+    if rec.reason[-1] == NO_FIT:  # not an answer: nothing could be fitted, even to the whole record
+        raise NotIdentifiableError(f"{args.data}: no class's model could be fitted to the record ({record.n} samples): "
+                                   "record longer, with excitation that moves the jaws")
     table = rec.table()
     if args.out:
         write_csv(table, args.out, inputs=inputs, what="--out")
