@@ -307,7 +307,7 @@ CASES: tuple[Case, ...] = (
        "--gripper", "k2_huge.toml", "--out", "d.csv", needle=("resonates", "k2")),
     _c("estimate k2 = 1e300", "plausibility", *EST, "--gripper", "k2_huge.toml", "--out", "o.csv",
        needle=("resonates", "k2")),
-    _c("classify: a record too short for any fit", "plausibility", "classify", "ten.csv", "--library", "lib.toml",
+    _c("classify: a record too short for any fit", "sampling", "classify", "ten.csv", "--library", "lib.toml",
        "--out", "o.csv", expect=frozenset({3}), needle=("no class", "samples")),
     *(_c(f"classify --library {f}", "toml", "classify", "rec.csv", "--library", f, "--out", "o.csv", needle=need,
          forbid=forbid)
