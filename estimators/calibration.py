@@ -18,6 +18,8 @@ is the given one or 'zoh', and ``how`` says so.
 
 from __future__ import annotations
 
+import math
+
 from microgrip.calibrate import HOLDS, Calibration, noise_floor
 from microgrip.errors import EstimationError
 from microgrip.params import GripperParams
@@ -101,7 +103,9 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
 
 def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | None:
     """RMS of the calibration's output-error residuals over the record's model-free noise floor,
-    per angle (theta2, theta4); None when the calibration holds no fit or a floor is zero.
+    per angle (theta2, theta4); None when the calibration holds no fit. A channel whose floor is
+    zero (constant, or a low-order polynomial, over the whole record: a dead sensor) reads inf
+    when the fit leaves any residual on it, 1 when it leaves none.
 
     Both measure the same white noise when the model explains the record: at most 1.08 on 108
     records of the right model (``benchmarks/bench_misfit.py``: open loop and the digital grip,
@@ -115,6 +119,7 @@ def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | No
     if calibration.initial is None:
         return None
     floor = noise_floor(record)
-    if not all(f > 0 for f in floor):
-        return None
-    return (calibration.sigma_theta[0] / floor[0], calibration.sigma_theta[1] / floor[1])
+    out = []
+    for s, f in zip(calibration.sigma_theta, floor, strict=True):
+        out.append(s / f if f > 0 else (math.inf if s > 0 else 1.0))
+    return (out[0], out[1])

@@ -126,3 +126,27 @@ def test_estimate_warns_when_the_model_does_not_explain_the_record(tmp_path, cap
         assert ("warning: the kelvin-voigt fit leaves residuals" in out) == (name == "noisy"), out
     assert max(abs(r - 1.0) for r in ratios["clean"]) < 0.2
     assert max(ratios["noisy"]) > MISFIT
+
+
+def test_a_dead_angle_sensor_is_not_an_answer(tmp_path, capsys):
+    # theta4 and tau4 all zero (a disconnected sensor): the output-error fit ends on both of its
+    # bounds, whose curvature gave a "k = 1e-10 +- 7e-12" before: now exit 3, the reason, no file;
+    # with theta4 frozen at its mean instead, the estimate says the channel has no sensor noise
+    sim = tmp_path / "sim.csv"
+    assert main(["simulate", "--c", "3e-5", "--k", "8e-4", "--controller", "open-loop", "--input", "multisine",
+                 "--duration", "0.5", "--snr-db", "40", "--seed", "3", "--quiet", "--out", str(sim)]) == 0
+    df = pd.read_csv(sim)[["t", "theta2", "theta4", "tau2", "tau4"]]
+    dead = df.assign(theta4=0.0, tau4=0.0)
+    path = tmp_path / "dead.csv"
+    dead.to_csv(path, index=False)
+    capsys.readouterr()
+    assert main(["estimate", str(path), "--out", str(tmp_path / "est.csv")]) == 3
+    err = capsys.readouterr().err
+    assert "no parameter is identifiable" in err and "ends on its bound" in err and "dead sensor" in err, err
+    assert not list(tmp_path.glob("est*"))
+    frozen = df.assign(theta4=float(df.theta4.mean()))
+    path = tmp_path / "frozen.csv"
+    frozen.to_csv(path, index=False)
+    main(["estimate", str(path)])
+    out = capsys.readouterr().out
+    assert "theta4 does not vary like a sensor's reading" in out, out

@@ -81,6 +81,22 @@ def verdicts(names, values, crlb, threshold: float = IDENTIFIABLE_REL) -> dict[s
     return out
 
 
+def at_fit_bound(model: str, names, values, rel: float = 1e-3) -> dict[str, float]:
+    """The parameters whose output-error fit ``values`` (SI) ends on the fit's bound
+    (:data:`estimators.oe.LOG_BOUNDS`, far outside any tissue), with that bound: the record does
+    not determine them, whatever the bound's curvature there says."""
+    from estimators.oe import LOG_BOUNDS
+
+    box = LOG_BOUNDS.get(model, {})
+    out = {}
+    for p, v in zip(names, values, strict=True):
+        if p in box and math.isfinite(v) and v > 0:
+            for b in box[p]:
+                if abs(math.log(v / b)) <= rel:
+                    out[p] = b
+    return out
+
+
 def run(args) -> int:
     import estimators
     from estimators.calibration import MISFIT, calibrate
@@ -155,11 +171,18 @@ def run(args) -> int:
     if cal.initial is not None and cal.model == model and len(cal.initial) == len(names):
         ref = np.asarray(cal.initial, float)
     unknown = verdicts([p for p, e in zip(names, estimated, strict=True) if e], ref[estimated], crlb[estimated])
+    # a fit that ends on its bound (a dead sensor, a record without the tissue in it) has a finite
+    # curvature there, but the record has not determined the value
+    edge = {} if ref is values else at_fit_bound(model, [p for p, e in zip(names, estimated, strict=True) if e],
+                                                 ref[estimated])
+    for p in edge:
+        unknown[p] = math.inf
     if unknown and len(unknown) == int(estimated.sum()):
-        bounds = ", ".join(f"{p} +-{_fmt_pct(r)}" for p, r in unknown.items())
-        raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record (1-sigma bounds "
-                                   f"{bounds}): it needs excitation that moves the jaws (a dither on tau2), or more "
-                                   "samples")
+        bounds = "; ".join(f"{p}: the fit ends on its bound {edge[p]:g}" if p in edge else
+                           f"{p}: 1-sigma bound +-{_fmt_pct(r)}" for p, r in unknown.items())
+        raise NotIdentifiableError(f"{args.data}: no parameter is identifiable from this record ({bounds}): "
+                                   "it needs excitation that moves the jaws (a dither on tau2), more "
+                                   "samples, and both angle channels live (a constant one is a dead sensor)")
     cols = ["t", *names, *(f"{p}_std" for p in names), *(f"{p}_crlb" for p in names),
             *(f"{p}_bias" for p in names), "change"]
     out = hist[[c for c in cols if c in hist.columns]]
@@ -191,6 +214,10 @@ def run(args) -> int:
                 print(f"  {key}: {cal.how[key]}")
     # (with --detect-changes the record may hold several tissues, which one fit cannot explain)
     if fit_ratio is not None and max(fit_ratio) > MISFIT and detector is None:
+        for j, name in enumerate(("theta2", "theta4")):
+            if math.isinf(fit_ratio[j]):
+                print(f"warning: {name} does not vary like a sensor's reading (no noise: constant or a polynomial "
+                      "over the whole record): a dead or disconnected sensor?")
         print(f"warning: the {cal.model} fit leaves residuals {fit_ratio[0]:.3g} (theta2) and {fit_ratio[1]:.3g} "
               "(theta4) times the record's model-free noise floor: the record holds something the model does not "
               "explain (noise on the torque columns, other gripper constants: --gripper, another tissue model: "
@@ -204,7 +231,11 @@ def run(args) -> int:
         parts.append(f"{p} = {v:.6g} +- {sd:.2g}{bound} {unit}".rstrip())
     print(f"{method}: " + "; ".join(parts) + f" (1 sigma, at t = {float(last.t):g} s)")
     for p, rel in unknown.items():
-        print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
+        if p in edge:
+            print(f"{p} not identifiable from this record (its output-error fit ends on the fit's bound, "
+                  f"{edge[p]:g} {_UNITS.get(p, '')}".rstrip() + ")")
+        else:
+            print(f"{p} not identifiable from this record (bound +-{_fmt_pct(rel)})")
     large = [p for p, sd in zip(names, stds, strict=True) if p in bias and abs(bias[p]) > 0.5 * sd]
     if large:
         print(f"{method} is biased on this record (measured on replicas of its output-error fit): "
