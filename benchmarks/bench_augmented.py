@@ -34,6 +34,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import sys
 import time
@@ -48,7 +49,10 @@ from estimators.base import Context
 from microgrip.errors import DivergedError, MicrogripError
 from microgrip.params import PAPER_CASES, GripperParams, Tissue
 
-FILTERS = {"ekf": AugmentedEKF, "ukf": AugmentedUKF}
+FILTERS = {"ekf": AugmentedEKF, "ukf": AugmentedUKF,
+           "ukf-merwe": functools.partial(AugmentedUKF, points="merwe"),
+           "ukf-auto": functools.partial(AugmentedUKF, points="auto"),
+           "ukf-simplex": functools.partial(AugmentedUKF, points="simplex")}
 #: The realistic sample and the paper's three.
 PAPER_TISSUES = {"realistic": Tissue(3e-5, 8e-4), "case1": PAPER_CASES[1], "case2": PAPER_CASES[2],
                  "case3": PAPER_CASES[3]}
@@ -120,7 +124,8 @@ def speed(args) -> pd.DataFrame:
 
     simulate_plain()
     row("baseline plain Radau simulation", *_best(simulate_plain, args.repeat), n)
-    for name, cls in FILTERS.items():
+    for name in args.filters.split(","):
+        cls = FILTERS[name]
         for label, kw in (("from w0", {"w0": (tis.c, tis.k), "log_std0": 0.1}), ("from the record", {})):
             est = cls(**kw)
 
@@ -254,7 +259,7 @@ def _run_all(configs, args) -> pd.DataFrame:
     rows = []
     t0 = time.perf_counter()
     for i, (kind, label, tis, rate, snr, seed) in enumerate(configs):
-        got = run_one(kind, label, tis, rate, snr, seed, args.duration, args.hold)
+        got = run_one(kind, label, tis, rate, snr, seed, args.duration, args.hold, tuple(args.filters.split(",")))
         rows += got
         msg = " ".join(f"{r['filter']}:{r['status']}" + (f" c {r['c_err_crlb']:+.1f} k {r['k_err_crlb']:+.1f}"
                                                           if r["status"] == "ok" else "") for r in got)
@@ -278,6 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     sp = sub.add_parser("speed", help="samples/s against baselines")
     sp.add_argument("--samples", type=int, default=40_000)
     sp.add_argument("--repeat", type=int, default=3)
+    sp.add_argument("--filters", default="ekf,ukf", help=f"comma-separated, of {', '.join(FILTERS)}")
     sp.add_argument("--out")
     for name in ("accuracy", "grid"):
         a = sub.add_parser(name)
@@ -287,6 +293,7 @@ def main(argv: list[str] | None = None) -> int:
         a.add_argument("--duration", type=float, default=4.0 if name == "accuracy" else 1.0)
         a.add_argument("--hold", choices=("known", "infer"), default="known",
                        help="the calibration's torque hold: the record kind's (known) or inferred")
+        a.add_argument("--filters", default="ekf,ukf", help=f"comma-separated, of {', '.join(FILTERS)}")
         a.add_argument("--out")
         a.add_argument("--summary")
         if name == "accuracy":
@@ -297,6 +304,9 @@ def main(argv: list[str] | None = None) -> int:
             a.add_argument("--n-tissues", type=int, default=8)
             a.add_argument("--tissue-seed", type=int, default=1)
     args = ap.parse_args(argv)
+    unknown = [f for f in args.filters.split(",") if f not in FILTERS]
+    if unknown:
+        raise SystemExit(f"unknown filter {', '.join(unknown)}; choose from {', '.join(FILTERS)}")
     if args.cmd == "speed":
         df = speed(args)
         print(f"(ratios to filterpy's KalmanFilter loop, CPU time: "

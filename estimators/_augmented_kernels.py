@@ -11,9 +11,9 @@ Formulas (filterpy's, which ``tests/test_augmented_filterpy.py`` checks to ~1e-9
 
 * EKF predict: x <- f(x), P <- F P F^T + Q with F the exact Jacobian of the discrete Radau step
   (``microgrip.integrate.SENS_EXACT``), ``ExtendedKalmanFilter.predict``;
-* UKF predict: Merwe scaled sigma points of (x, P) (upper Cholesky factor U of (lambda + N) P,
-  x +- U[k]), each through the Radau step, unscented transform plus Q,
-  ``UnscentedKalmanFilter.predict``;
+* UKF predict: sigma points x + L z_i of (x, P) (L the lower Cholesky factor of P, z_i the
+  scheme's unit points: Merwe's 0, +-sqrt(lambda + N) e_k, or the spherical simplex's N + 1),
+  each through the Radau step, unscented transform plus Q, ``UnscentedKalmanFilter.predict``;
 * update (both): H = [I 0] (the two scaled angles), R = I, the Joseph form
   (I - K H) P (I - K H)^T + K R K^T. filterpy's EKF uses it; its UKF writes P - K S K^T, equal for
   the optimal gain, and with a linear h its update on the re-drawn prior sigma points *is* this
@@ -35,8 +35,8 @@ import numpy as np
 from microgrip import integrate as _I
 from microgrip._numba_cache import cached_jit
 
-__all__ = ["FilterWork", "make_work", "filter_loop", "EKF", "UKF", "ST_OK", "ST_STEP", "ST_NONFINITE",
-           "ST_RANGE", "ST_NOT_PD", "ST_JAW", "STATUS_TEXT", "RETRY_FACTOR", "RETRIES"]
+__all__ = ["FilterWork", "SigmaPoints", "make_work", "filter_loop", "EKF", "UKF", "ST_OK", "ST_STEP",
+           "ST_NONFINITE", "ST_RANGE", "ST_NOT_PD", "ST_JAW", "STATUS_TEXT", "RETRY_FACTOR", "RETRIES"]
 
 _kernel = cached_jit(fastmath=False, _nrt=False)
 _jit = cached_jit(fastmath=False)
@@ -71,7 +71,7 @@ FilterWork = namedtuple("FilterWork", [
     "ys",                         # (nx,) jaw state scratch
     "p",                          # (np,) tissue parameters
     "tp",                         # (4, 2) torque polynomial
-    "sig",                        # (m, N) sigma points (m = 2N + 1)
+    "sig",                        # (m, N) sigma points (m: the scheme's, 2N + 1 for Merwe's)
     "Y",                          # (m, nx) their jaw states, propagated
     "Pp",                         # (m, np) their tissue parameters
     "zsave",                      # (3, nx) scratch of integrate.step_points_core
@@ -81,10 +81,17 @@ FilterWork = namedtuple("FilterWork", [
 ])
 
 
-def make_work(nx: int, n_p: int) -> FilterWork:
-    """Fresh work arrays for ``nx`` jaw(+tissue) states and ``n_p`` tissue parameters."""
+#: The UKF's sigma points: the first scheme (Wm (m,), Wc (m,), unit points (m, N)), the second
+#: (the same for m2 points) and ``switch``: the second is used for a predict when every log
+#: parameter's variance is at most ``switch`` (0: never). The EKF passes a dummy.
+SigmaPoints = namedtuple("SigmaPoints", ["wm", "wc", "pts", "wm2", "wc2", "pts2", "switch"])
+
+
+def make_work(nx: int, n_p: int, m: int | None = None) -> FilterWork:
+    """Fresh work arrays for ``nx`` jaw(+tissue) states, ``n_p`` tissue parameters and ``m`` sigma
+    points (default 2 (nx + n_p) + 1, Merwe's)."""
     n = nx + n_p
-    m = 2 * n + 1
+    m = 2 * n + 1 if m is None else int(m)
     return FilterWork(
         _I.make_workspace(nx, n_p), _I.make_workspace(nx, n_p), _I.make_workspace(nx, n_p),
         np.zeros((nx, n)), np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, 2)), np.zeros(nx), np.zeros(n_p),
@@ -206,30 +213,31 @@ def _predict_ekf(x, P, tp, h, nsub, model_id, gp, sc, wk):
 
 
 @_kernel
-def _sigma_points(x, P, spread, wk):
-    """Merwe sigma points into wk.sig: x, x + U[k], x - U[k] with U^T U = spread P (filterpy's order).
-    Returns False if P is not positive definite (even with a round-off jitter)."""
+def _sigma_points(x, P, pts, wk):
+    """Sigma points into wk.sig: row i is x + L pts[i] with L L^T = P (pts (m, N): the scheme's
+    unit points; filterpy's order). Returns False if P is not positive definite (even with a
+    round-off jitter)."""
     n = x.shape[0]
+    m = pts.shape[0]
     A, L, sig = wk.A, wk.L, wk.sig
     for i in range(n):
         for j in range(n):
-            A[i, j] = spread * P[i, j]
+            A[i, j] = P[i, j]
     if not _cholesky(A, L, 0.0):
         if not _cholesky(A, L, PD_JITTER):
             return False
-    for j in range(n):
-        sig[0, j] = x[j]
-    for k in range(n):
+    for i in range(m):
         for j in range(n):
-            u = L[j, k]  # U = L^T: row k of U is column k of L
-            sig[k + 1, j] = x[j] + u
-            sig[n + k + 1, j] = x[j] - u
+            acc = x[j]
+            for k in range(j + 1):
+                acc += L[j, k] * pts[i, k]
+            sig[i, j] = acc
     return True
 
 
 @_kernel
-def _propagate_sigmas(tp, h, nsub, model_id, gp, sc, wk):
-    """Every sigma point of wk.sig (m, N) through the Radau step, in place. Returns a status.
+def _propagate_sigmas(tp, h, nsub, model_id, gp, sc, m, wk):
+    """The first ``m`` sigma points of wk.sig (., N) through the Radau step, in place. Returns a status.
 
     The sigma points are stepped in units UKF_NEWTON_SCALE times coarser than the filter's (Newton
     tolerance 1e-9 * UKF_NEWTON_SCALE of the angle noise; the Newton matrices, scale-free, are the
@@ -239,7 +247,6 @@ def _propagate_sigmas(tp, h, nsub, model_id, gp, sc, wk):
     nx = sc.shape[0]
     n = wk.sig.shape[1]
     npar = n - nx
-    m = wk.sig.shape[0]
     sig, Y, Pp, scu = wk.sig, wk.Y, wk.Pp, wk.scu
     for r in range(nx):
         scu[r] = sc[r] * UKF_NEWTON_SCALE
@@ -248,7 +255,8 @@ def _propagate_sigmas(tp, h, nsub, model_id, gp, sc, wk):
             Y[i, r] = sig[i, r] / UKF_NEWTON_SCALE
         for j in range(npar):
             Pp[i, j] = math.exp(sig[i, nx + j])
-    failed = _I.step_points_core(Y, Pp, tp, h, nsub, model_id, gp, scu, wk.ws, wk.ws_row, wk.zsave, wk.pst)
+    failed = _I.step_points_core(Y[:m], Pp[:m], tp, h, nsub, model_id, gp, scu, wk.ws, wk.ws_row, wk.zsave,
+                                 wk.pst[:m])
     if failed > 0:
         if wk.pst[0] != _I.STATUS_OK:
             _forget(wk.ws)
@@ -280,7 +288,7 @@ def propagate_sigmas(sig, tp, h, nsub, model_id, gp, sc, wk, out):
     for i in range(sig.shape[0]):
         for j in range(sig.shape[1]):
             wk.sig[i, j] = sig[i, j]
-    st = _propagate_sigmas(tp, h, nsub, model_id, gp, sc, wk)
+    st = _propagate_sigmas(tp, h, nsub, model_id, gp, sc, sig.shape[0], wk)
     for i in range(sig.shape[0]):
         for j in range(sig.shape[1]):
             out[i, j] = wk.sig[i, j]
@@ -288,13 +296,22 @@ def propagate_sigmas(sig, tp, h, nsub, model_id, gp, sc, wk, out):
 
 
 @_kernel
-def _predict_ukf(x, P, tp, h, nsub, model_id, gp, sc, wm, wc, spread, wk):
-    """Unscented predict of (x, P) through the Radau step (Q is added by the caller). Returns a status."""
+def _predict_ukf(x, P, tp, h, nsub, model_id, gp, sc, sp, wk):
+    """Unscented predict of (x, P) through the Radau step (Q is added by the caller), with the
+    scheme of ``sp`` (SigmaPoints) that P's log-parameter variances call for. Returns a status."""
     n = x.shape[0]
-    m = 2 * n + 1
-    if not _sigma_points(x, P, spread, wk):
+    second = sp.switch > 0.0
+    for j in range(sc.shape[0], n):
+        if not P[j, j] <= sp.switch:
+            second = False
+    if second:
+        wm, wc, pts = sp.wm2, sp.wc2, sp.pts2
+    else:
+        wm, wc, pts = sp.wm, sp.wc, sp.pts
+    m = wm.shape[0]
+    if not _sigma_points(x, P, pts, wk):
         return ST_NOT_PD
-    st = _propagate_sigmas(tp, h, nsub, model_id, gp, sc, wk)
+    st = _propagate_sigmas(tp, h, nsub, model_id, gp, sc, m, wk)
     if st != ST_OK:
         return st
     sig = wk.sig
@@ -466,7 +483,7 @@ def _check(x, P, nx, lo, hi, ang_max, check_pd, wk):
 
 @_kernel
 def _sample(kind, x, P, t, z, tau, i, hold_id, tpoly, tbase, nsub, model_id, gp, sc, qa, qw, gi, gate, lo, hi,
-            ang_max, trust, wm, wc, spread, wk):
+            ang_max, trust, sp, wk):
     """Absorb sample ``i`` of (t, z, tau): predict from sample i - 1 (unless i == 0), then update.
 
     ``z`` (., 2) are the scaled angles theta / sc[:2]; ``tau`` (., 2) the torques (N m), held
@@ -489,7 +506,7 @@ def _sample(kind, x, P, t, z, tau, i, hold_id, tpoly, tbase, nsub, model_id, gp,
         if kind == EKF:
             st = _predict_ekf(x, P, wk.tp, h, nsub, model_id, gp, sc, wk)
         else:
-            st = _predict_ukf(x, P, wk.tp, h, nsub, model_id, gp, sc, wm, wc, spread, wk)
+            st = _predict_ukf(x, P, wk.tp, h, nsub, model_id, gp, sc, sp, wk)
         if st != ST_OK:
             return st
         _add_q(P, h, sc, qa, qw)
@@ -524,7 +541,7 @@ def _readout(x, P, nx, sc, wk, W, C, E, SS, row):
 
 @_kernel
 def filter_loop(kind, x, P, t, z, tau, i0, i1, row0, hold_id, tpoly, tbase, nsub, model_id, gp, sc, qa, qw, gi,
-                gate, lo, hi, ang_max, trust, wm, wc, spread, wk, W, C, E, SS, fail):
+                gate, lo, hi, ang_max, trust, sp, wk, W, C, E, SS, fail):
     """Absorb samples i0..i1-1 of (t, z, tau) into (x, P) in place; read-outs of sample i into row
     i - row0 of W (., np), C (., np, np), E (., 2), SS (., 2, 2). ``tpoly``, ``tbase``: the torque
     cubics of the intervals they cover (see ``_sample``; an empty (0, 4, 2) array for none).
@@ -535,7 +552,7 @@ def filter_loop(kind, x, P, t, z, tau, i0, i1, row0, hold_id, tpoly, tbase, nsub
     nx = sc.shape[0]
     for i in range(i0, i1):
         st = _sample(kind, x, P, t, z, tau, i, hold_id, tpoly, tbase, nsub, model_id, gp, sc, qa, qw, gi, gate, lo,
-                     hi, ang_max, trust, wm, wc, spread, wk)
+                     hi, ang_max, trust, sp, wk)
         if st != ST_OK:
             fail[0] = i
             return st

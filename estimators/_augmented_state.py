@@ -96,7 +96,7 @@ class AugmentedState:
         self._est = est
         self._run = run
         nx, n_p, n, nw = run.nx, run.np, run.n, run.n_window
-        template = _K.make_work(nx, n_p)
+        template = _K.make_work(nx, n_p, run.n_points)
         leaves = _leaves(template, "work_")
         floats: list[tuple[str, tuple, np.dtype]] = [
             ("started", (), np.float64), ("k", (), np.float64), ("nbuf", (), np.float64),

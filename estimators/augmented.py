@@ -179,11 +179,12 @@ class _Run:
         self.gi = np.array([1.0 / gripper.I2 ** 2, 1.0 / gripper.I4 ** 2])
         self.gate = gate
         self.trust = trust
-        self.wm, self.wc, self.spread = weights
+        self.points = weights             # _K.SigmaPoints (the EKF: a dummy)
         box = DIVERGENCE_BOX[model]
         self.lo = np.log([box[p][0] for p in cls.param_names])
         self.hi = np.log([box[p][1] for p in cls.param_names])
         self.n_window = n_window
+        self.n_points = max(len(weights.wm), len(weights.wm2))  # rows of the sigma-point work arrays
         self.smooth = None               # the record's band-limited torque cubics (offline runs)
         # state
         self.started = False
@@ -236,7 +237,7 @@ class _Run:
     def start(self, x0: np.ndarray, P0: np.ndarray) -> None:
         self.x = np.array(x0, float)
         self.P = np.array(P0, float)
-        self.work = _K.make_work(self.nx, self.np)
+        self.work = _K.make_work(self.nx, self.np, self.n_points)
         self.started = True
 
 
@@ -367,8 +368,10 @@ class _Augmented(StateEstimator):
     def _trust(self) -> float:
         return math.inf
 
-    def _weights(self, n: int):
-        return np.zeros(1), np.zeros(1), 0.0
+    def _weights(self, n: int) -> _K.SigmaPoints:
+        """The sigma points (``_K.SigmaPoints``); the EKF has none (a dummy)."""
+        one = np.zeros(1)
+        return _K.SigmaPoints(one, one, np.zeros((1, n)), one, one, np.zeros((1, n)), 0.0)
 
     # -- reset --------------------------------------------------------------------------------
     def reset(self, context: Context) -> None:
@@ -709,7 +712,7 @@ class _Augmented(StateEstimator):
         st = _K.filter_loop(run.kind, x, P, tt, z, ta, h, h + n, h + emit_from, run.hold_id, tpoly, tbase, run.nsub,
                             run.model_id,
                             run.gp, run.sc, run.qa, run.qw, run.gi, run.gate, run.lo, run.hi, run.ang_max, run.trust,
-                            run.wm, run.wc, run.spread, run.work, W, C, E, SS, fail)
+                            run.points, run.work, W, C, E, SS, fail)
         if st != _K.ST_OK:
             i = int(fail[0])
             raise _diverged(type(self).__name__, run, st, float(tt[i]), x)
@@ -908,22 +911,73 @@ class AugmentedEKF(_Augmented):
         return math.inf if r is None else float(r)
 
 
+#: The UKF's sigma-point schemes (filterpy's classes of the same formulas; 'auto' switches).
+SIGMA_POINTS = ("auto", "merwe", "simplex")
+#: ``points='auto'``: the simplex's N + 1 points are used for a predict when every log tissue
+#: parameter's std is at most this (10 %), Merwe's 2 N + 1 otherwise. The step is nearly linear
+#: over such a spread, where the two agree (``bench_augmented.py grid --filters ukf-merwe,ukf-auto``,
+#: 192 records: estimates within 1.4 sigma of each other, median 0.0007; sigmas within 6 %);
+#: where a parameter is not determined (a log std of 1 and more, e.g. k of a viscous sample) the
+#: simplex alone reported sigmas up to 70 times below the CRLB, where Merwe's stay above it.
+SIMPLEX_LOG_STD = 0.1
+
+
+def simplex_unit_points(n: int) -> np.ndarray:
+    """The spherical simplex's n + 1 unit points (n + 1, n), rows z_i with sum_i z_i = 0 and
+    sum_i z_i z_i^T / (n + 1) = I: filterpy's ``SimplexSigmaPoints`` (Julier 2003), whose
+    sigma points are x + L z_i with L L^T = P and weights 1 / (n + 1)."""
+    lam = n / (n + 1)
+    istar = np.array([[-1 / math.sqrt(2 * lam), 1 / math.sqrt(2 * lam)]])
+    for d in range(2, n + 1):
+        row = np.full((1, istar.shape[1] + 1), 1.0 / math.sqrt(lam * d * (d + 1)))
+        row[0, -1] = -d / math.sqrt(lam * d * (d + 1))
+        istar = np.r_[np.c_[istar, np.zeros(istar.shape[0])], row]
+    return np.ascontiguousarray((math.sqrt(n) * istar).T)
+
+
+def merwe_unit_points(n: int, alpha: float, beta: float, kappa: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """filterpy's ``MerweScaledSigmaPoints``: (Wm, Wc, unit points (2 n + 1, n)), the points
+    0, +-sqrt(n + lambda) e_k, lambda = alpha^2 (n + kappa) - n."""
+    lam = alpha ** 2 * (n + kappa) - n
+    c = 0.5 / (n + lam)
+    wc = np.full(2 * n + 1, c)
+    wm = np.full(2 * n + 1, c)
+    wc[0] = lam / (n + lam) + (1 - alpha ** 2 + beta)
+    wm[0] = lam / (n + lam)
+    root = math.sqrt(n + lam)
+    pts = np.zeros((2 * n + 1, n))
+    pts[1:n + 1] = root * np.eye(n)
+    pts[n + 1:] = -root * np.eye(n)
+    return wm, wc, pts
+
+
 @register("ukf")
 class AugmentedUKF(_Augmented):
     __doc__ = """Unscented Kalman filter on (jaw state, log tissue parameters).
 
-    Merwe scaled sigma points (``filterpy``'s ``UnscentedKalmanFilter`` formulas), each propagated
-    by the compiled Radau IIA step (no sensitivities; the mean's Newton matrices shared).
-    """ + _COMMON_DOC + """    alpha, beta, kappa : float
+    Sigma points of ``filterpy``'s ``UnscentedKalmanFilter`` formulas (Merwe scaled, or the
+    spherical simplex), each propagated by the compiled Radau IIA step (no sensitivities; the
+    first point's Newton matrices shared).
+    """ + _COMMON_DOC + """    points : {'auto', 'merwe', 'simplex'}
+        Sigma-point scheme. ``'merwe'``: filterpy's ``MerweScaledSigmaPoints``, 2 N + 1 points
+        symmetric about the mean. ``'simplex'``: filterpy's ``SimplexSigmaPoints``, N + 1 points
+        with equal weights, which match the same mean and covariance but not the odd moments:
+        7 points to propagate instead of 13 (Kelvin-Voigt). ``'auto'`` (default): the simplex
+        for a predict where every log tissue parameter's std is at most
+        :data:`SIMPLEX_LOG_STD`, Merwe's otherwise (where a parameter is poorly determined the
+        simplex's skewed points misjudge its spread).
+    alpha, beta, kappa : float
         Merwe sigma-point parameters. Defaults 1.0, 2.0, 0.0: the points sit sqrt(N) sigma from
         the mean, so they see the curvature in log c, and every covariance weight is >= 0 (the
         predicted covariance stays positive semi-definite; alpha < 1 makes the central weight
-        negative).
+        negative). Unused with ``points='simplex'``.
     """
 
     _kind: ClassVar[int] = _K.UKF
 
-    def __init__(self, *, alpha: float = 1.0, beta: float = 2.0, kappa: float | None = None, **settings) -> None:
+    def __init__(self, *, points: str = "auto", alpha: float = 1.0, beta: float = 2.0, kappa: float | None = None,
+                 **settings) -> None:
+        choice("AugmentedUKF.points", points, SIGMA_POINTS)
         alpha = number("AugmentedUKF.alpha", alpha, positive=True)
         if alpha > 1.0:
             raise SettingError(f"AugmentedUKF.alpha must be in (0, 1], got {alpha!r}")
@@ -937,20 +991,21 @@ class AugmentedUKF(_Augmented):
         if alpha ** 2 * (n + k) <= 0:
             raise SettingError(f"AugmentedUKF: alpha**2 * ({n} + kappa) must be > 0, got alpha={alpha!r}, "
                                f"kappa={k!r}")
-        self._settings.update(alpha=alpha, beta=beta, kappa=kappa)
+        self._settings.update(points=points, alpha=alpha, beta=beta, kappa=kappa)
 
-    def _weights(self, n: int):
-        """filterpy's MerweScaledSigmaPoints weights (Wm, Wc) and lambda + n."""
+    def _weights(self, n: int) -> _K.SigmaPoints:
+        """The scheme's sigma points (``_K.SigmaPoints``): Merwe's, the simplex's, or both with
+        the switch of ``points='auto'``."""
         s = self._settings
-        a, b, k = s["alpha"], s["beta"], s["kappa"]
-        k = 3.0 - n if k is None else k
-        lam = a ** 2 * (n + k) - n
-        c = 0.5 / (n + lam)
-        wc = np.full(2 * n + 1, c)
-        wm = np.full(2 * n + 1, c)
-        wc[0] = lam / (n + lam) + (1 - a ** 2 + b)
-        wm[0] = lam / (n + lam)
-        return wm, wc, n + lam
+        kappa = 3.0 - n if s["kappa"] is None else s["kappa"]
+        merwe = merwe_unit_points(n, s["alpha"], s["beta"], kappa)
+        w = np.full(n + 1, 1.0 / (n + 1))
+        simplex = (w, w.copy(), simplex_unit_points(n))
+        if s["points"] == "merwe":
+            return _K.SigmaPoints(*merwe, *merwe, 0.0)
+        if s["points"] == "simplex":
+            return _K.SigmaPoints(*simplex, *simplex, 0.0)
+        return _K.SigmaPoints(*merwe, *simplex, SIMPLEX_LOG_STD ** 2)
 
 
 # ---------------------------------------------------------------------------------------------

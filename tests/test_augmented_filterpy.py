@@ -1,16 +1,17 @@
 """The compiled EKF and UKF against filterpy, the reference implementation of their formulas.
 
-filterpy's ``ExtendedKalmanFilter`` and ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints``, the
-same alpha, beta, kappa) are driven by the same fx (the compiled Radau step of the filters, with
-its exact Jacobian as F for the EKF, the batched sigma-point step for the UKF), hx (the two scaled
-angles), Q (written out here from the documented formula) and R (the identity: angles scaled by
-their noise std), on a short noisy record; the compiled filters (outlier gate and trust region
-off: filterpy has neither) must give the same estimates, innovations and covariances.
+filterpy's ``ExtendedKalmanFilter`` and ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints`` with
+the same alpha, beta, kappa, or ``SimplexSigmaPoints``) are driven by the same fx (the compiled
+Radau step of the filters, with its exact Jacobian as F for the EKF, the batched sigma-point
+step for the UKF), hx (the two scaled angles), Q (written out here from the documented formula)
+and R (the identity: angles scaled by their noise std), on a short noisy record; the compiled
+filters (outlier gate and trust region off: filterpy has neither) must give the same estimates,
+innovations and covariances.
 """
 
 import numpy as np
 import pytest
-from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, SimplexSigmaPoints, UnscentedKalmanFilter
 
 from estimators import _augmented_kernels as K
 from estimators.augmented import AugmentedEKF, AugmentedUKF
@@ -122,15 +123,18 @@ def test_ekf_is_filterpys_extended_kalman_filter(record):
     _compare(est, run, rec, xs, Ps, ys)
 
 
-def test_ukf_is_filterpys_unscented_kalman_filter(record):
+@pytest.mark.parametrize("scheme", ["merwe", "simplex"])
+def test_ukf_is_filterpys_unscented_kalman_filter(record, scheme):
     rec = record
-    est, run, x0, p0 = _start(AugmentedUKF, rec)
+    est, run, x0, p0 = _start(AugmentedUKF, rec, points=scheme)
     s = est.settings
     n = run.n
     kappa = 3.0 - n if s["kappa"] is None else s["kappa"]
-    points = MerweScaledSigmaPoints(n, alpha=s["alpha"], beta=s["beta"], kappa=kappa)
-    np.testing.assert_allclose(points.Wm, run.wm, rtol=1e-15)
-    np.testing.assert_allclose(points.Wc, run.wc, rtol=1e-15)
+    points = (MerweScaledSigmaPoints(n, alpha=s["alpha"], beta=s["beta"], kappa=kappa) if scheme == "merwe"
+              else SimplexSigmaPoints(n))
+    assert len(points.Wm) == (2 * n + 1 if scheme == "merwe" else n + 1)
+    np.testing.assert_allclose(points.Wm, run.points.wm, rtol=1e-15)
+    np.testing.assert_allclose(points.Wc, run.points.wc, rtol=1e-15)
     wk = K.make_work(run.nx, run.np)
     drawn = {}
     sigma_points = points.sigma_points
@@ -183,3 +187,30 @@ def test_r_is_honoured_not_ignored(record):
         got[sigma] = e.innovation_cov[0, 0]
         assert sigma ** 2 < got[sigma] < 2 * sigma ** 2
     assert got[1e-5] > 50 * got[1e-6]
+
+
+@pytest.mark.parametrize("log_std0, walk, same_as", [((1.0, 0.5), 3.0, "merwe"), ((0.01, 0.01), 0.02, "simplex"),
+                                                      ((1.0, 0.5), 0.02, None)])
+def test_auto_points_switch_on_the_log_parameter_spread(record, log_std0, walk, same_as):
+    """points='auto' is Merwe's scheme while a log parameter's std exceeds SIMPLEX_LOG_STD (a broad
+    start and a fast random walk keep it there), the simplex's where none does (a narrow start),
+    and switches from the first to the second as the record narrows a broad start."""
+    from estimators.augmented import SIMPLEX_LOG_STD
+
+    rec = record
+    ctx = _context(rec, float(np.std(rec.theta[:, 0] - rec.truth["theta2"])))
+    out = {}
+    for scheme in ("auto", "merwe", "simplex"):
+        est = AugmentedUKF(points=scheme, w0=(2e-5, 1e-3), log_std0=log_std0, torque_noise=TORQUE_NOISE,
+                           param_walk=walk, outlier_gate=None)
+        est.reset(ctx)
+        out[scheme] = (est.run_batch(rec.t, rec.theta, rec.tau).estimate, np.sqrt(np.diag(est.log_covariance)))
+    assert (out["auto"][1] > SIMPLEX_LOG_STD).any() == (same_as == "merwe")
+    auto = out["auto"][0]
+    if same_as is None:  # Merwe's while broad: the first rows are Merwe's, the last differ from them
+        np.testing.assert_array_equal(auto[:5], out["merwe"][0][:5])
+        assert not np.array_equal(auto[-1], out["merwe"][0][-1]) and not np.array_equal(auto[-1], out["simplex"][0][-1])
+        return
+    other = "simplex" if same_as == "merwe" else "merwe"
+    np.testing.assert_array_equal(auto, out[same_as][0])
+    assert not np.array_equal(auto, out[other][0])
