@@ -1,11 +1,17 @@
-"""The model-adequacy check of ``microgrip estimate`` on records of the right model (CSV).
+"""The model-adequacy checks of ``microgrip estimate`` on records of the right model, and on
+records whose torque between samples no hold rebuilds (CSV).
 
-:func:`estimators.calibration.misfit` is the calibration fit's residual RMS over the record's
-model-free noise floor, per angle; ``microgrip estimate`` warns above
-:data:`estimators.calibration.MISFIT`. This measures the ratio on seeded records that the model
-does explain (so a warning there would be false): the paper's three samples and ``--random``
-random ones (``bench_fidelity``'s samples at ``--tissue-seed``), open loop and the digital grip,
-``--snr`` dB, ``--rates`` Hz, 1 s each, the fast engine and, at 2 kHz, also the control engine.
+Two checks, each on the calibration's output-error fit: :func:`estimators.calibration.misfit`,
+its residual RMS over the record's model-free noise floor, per angle (``microgrip estimate``
+warns above :data:`estimators.calibration.MISFIT`), and the residuals' whiteness
+(:func:`microgrip.calibrate.whiteness`, warned above :data:`estimators.calibration.WHITENESS`).
+Records the model does explain (so a warning there would be false): the paper's three samples
+and ``--random`` random ones (``bench_fidelity``'s samples at ``--tissue-seed``), open loop and
+the digital grip, ``--snr`` dB, ``--rates`` Hz, 1 s each, the fast engine and, at 2 kHz, also
+the control engine. Records it does not (``decimated``): an open-loop multisine of 8 tones from
+2 Hz to 0.42 of the record's rate, simulated at 10 times the rate and every 10th sample kept, so
+that the recorded torque samples do not determine the torque between them; per record also the
+fit's error in its own sigma (``z_c``, ``z_k``), to see whether a warning comes where the bias is.
 
 Usage::
 
@@ -25,12 +31,16 @@ import numpy as np
 import pandas as pd
 
 from benchmarks.bench_fidelity import controller, tissues
-from estimators.calibration import MISFIT, calibrate, misfit
+from estimators.calibration import MISFIT, SHARE, WHITENESS, calibrate, correlated_share, misfit
+from microgrip.controller import OpenLoop
 from microgrip.errors import MicrogripError
 from microgrip.measure import Noise
 from microgrip.records import record_from_frame, write_all
+from microgrip.signals import Multisine
 
-LOOPS = ("open-loop", "digital-grip")
+LOOPS = ("open-loop", "digital-grip", "decimated")
+#: Oversampling of the ``decimated`` records' simulation.
+DECIMATE = 10
 
 
 def one_job(name: str, tissue, loop: str, snr: float, rate: float, engine: str) -> dict:
@@ -42,14 +52,27 @@ def one_job(name: str, tissue, loop: str, snr: float, rate: float, engine: str) 
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            df = simulate(tissue, controller(loop, 3), duration=1.0, rate=rate, noise=Noise.angles(snr, seed=seed),
-                          engine=engine)
+            if loop == "decimated":
+                ctrl = OpenLoop(tau2=Multisine(5e-11, 2.0, 0.42 * rate, 8, offset=-1e-10, seed=3))
+                df = simulate(tissue, ctrl, duration=1.0, rate=DECIMATE * rate, noise=Noise.angles(snr, seed=seed),
+                              engine=engine).iloc[::DECIMATE].reset_index(drop=True)
+            else:
+                df = simulate(tissue, controller(loop, 3), duration=1.0, rate=rate,
+                              noise=Noise.angles(snr, seed=seed), engine=engine)
             rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]])
-            ratio = misfit(rec, calibrate(rec))
+            cal = calibrate(rec)
+            ratio = misfit(rec, cal)
     except MicrogripError as exc:
         row["failure"] = f"{type(exc).__name__}: {exc}"
         return row
     row["ratio_theta2"], row["ratio_theta4"] = ratio if ratio is not None else (np.nan, np.nan)
+    row["white_theta2"], row["white_theta4"] = cal.whiteness if cal.whiteness is not None else (np.nan, np.nan)
+    share = correlated_share(rec, cal)
+    row["share_theta2"], row["share_theta4"] = share if share is not None else (np.nan, np.nan)
+    if cal.initial is not None and cal.initial_cov is not None:
+        sd = np.sqrt(np.diag(cal.initial_cov))
+        row["z_c"], row["z_k"] = (np.asarray(cal.initial) - [tissue.c, tissue.k]) / sd
+        row["crlb_rel_c"], row["crlb_rel_k"] = sd / [tissue.c, tissue.k]
     return row
 
 
@@ -76,10 +99,22 @@ def main(argv: list[str] | None = None) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     write_all([(runs, out)])
     ok = runs[runs.failure == ""]
-    worst = ok[["ratio_theta2", "ratio_theta4"]].max(axis=1)
-    print(f"{len(runs)} records ({len(runs) - len(ok)} failed): ratio theta2 median {ok.ratio_theta2.median():.3f}, "
-          f"theta4 median {ok.ratio_theta4.median():.3f}; largest {worst.max():.3f}; "
-          f"above MISFIT = {MISFIT:g} (false warnings): {int((worst > MISFIT).sum())}")
+    for label, part in (("right model", ok[ok.loop != "decimated"]), ("decimated", ok[ok.loop == "decimated"])):
+        if not len(part):
+            continue
+        worst = part[["ratio_theta2", "ratio_theta4"]].max(axis=1)
+        white = part[["white_theta2", "white_theta4"]].to_numpy()
+        share = part[["share_theta2", "share_theta4"]].to_numpy()
+        flagged = ((white > WHITENESS) & (share > SHARE)).any(axis=1)
+        zmax = part[["z_c", "z_k"]].abs().max(axis=1).to_numpy()
+        warned = flagged | (worst.to_numpy() > MISFIT)
+        print(f"{label}: {len(part)} records; ratio theta2 median {part.ratio_theta2.median():.3f}, theta4 median "
+              f"{part.ratio_theta4.median():.3f}, largest {worst.max():.3f}, above MISFIT = {MISFIT:g}: "
+              f"{int((worst > MISFIT).sum())}; residual autocorrelation median {np.nanmedian(share.max(axis=1)):.3g}, "
+              f"largest {np.nanmax(share):.3g}, flagged (whiteness > {WHITENESS:g} and autocorrelation > {SHARE:g}): "
+              f"{int(flagged.sum())}; fit |z| > 3: {int((zmax > 3).sum())}, of which warned: "
+              f"{int(((zmax > 3) & warned).sum())}")
+    print(f"({len(runs) - len(ok)} records failed)")
     print(f"wrote {out} in {time.perf_counter() - t0:.0f} s")
     return 0
 

@@ -20,17 +20,29 @@ from __future__ import annotations
 
 import math
 
-from microgrip.calibrate import HOLDS, Calibration, noise_floor
+import numpy as np
+
+from microgrip.calibrate import HOLDS, Calibration, noise_floor, whiteness
 from microgrip.errors import EstimationError
 from microgrip.params import GripperParams
 from microgrip.records import Record
 from microgrip.validation import choice
 
-__all__ = ["calibrate", "misfit", "MISFIT"]
+__all__ = ["calibrate", "misfit", "correlated_share", "MISFIT", "WHITENESS", "SHARE"]
 
 #: Residuals of the calibration's fit more than this many times the record's model-free noise floor
 #: (on either angle) mean the model does not explain the record (see :func:`misfit`).
 MISFIT = 2.0
+#: The fit's residuals are not the white sensor noise the model assumes when, on either angle,
+#: their whiteness statistic (:func:`microgrip.calibrate.whiteness`, 1 for white noise, std 0.32)
+#: exceeds WHITENESS (not chance) and their correlated share (:func:`correlated_share`) exceeds
+#: SHARE (a model error of substance, not a trace that a long record makes significant). On
+#: ``benchmarks/bench_misfit.py``'s 108 right-model records the share is at most 0.15 (2 kHz,
+#: 60 dB: the cubic hold's own small error); on its 54 records whose torque between samples no
+#: hold rebuilds it is 0.46-0.64 at 2 kHz (every fit that is more than 3 sigma off) and 0.16-0.33
+#: at 10 kHz (within 1.1 sigma).
+WHITENESS = 5.0
+SHARE = 0.25
 
 
 def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str | None = None,
@@ -98,7 +110,25 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         how["torque_hold"] = f"the best output-error fit of the angles (log-likelihood relative to the best: {ll})"
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
-                       initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how)
+                       initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how,
+                       whiteness=_whiteness(record, best.residual))
+
+
+def _whiteness(record: Record, residual) -> tuple[float, float] | None:
+    """:func:`microgrip.calibrate.whiteness` of each angle's fit residual; None for a fit at the
+    integrator's own accuracy (a noise-free record: its residual is the integrator's error)."""
+    from .oe import NOISE_FREE_FIT
+
+    out = []
+    for j in range(2):
+        r = residual[:, j]
+        signal = float(np.sqrt(np.mean(np.square(record.theta[:, j] - record.theta[:, j].mean()))))
+        rms = float(np.sqrt(np.mean(np.square(r))))
+        w = whiteness(r)
+        if not (rms > NOISE_FREE_FIT * signal) or not math.isfinite(w):
+            return None
+        out.append(w)
+    return (out[0], out[1])
 
 
 def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | None:
@@ -123,3 +153,15 @@ def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | No
     for s, f in zip(calibration.sigma_theta, floor, strict=True):
         out.append(s / f if f > 0 else (math.inf if s > 0 else 1.0))
     return (out[0], out[1])
+
+
+def correlated_share(record: Record, calibration: Calibration) -> tuple[float, float] | None:
+    """Root-mean-square autocorrelation of the calibration fit's residuals over the lags of
+    :func:`microgrip.calibrate.whiteness`, per angle: ``sqrt(whiteness / n)``, n the record's
+    samples. For a residual of white noise plus a smooth model error it is about the error's share
+    of the residual variance; white noise gives ~1 / sqrt(n). None where the whiteness is."""
+    w = calibration.whiteness
+    if w is None:
+        return None
+    return (math.sqrt(w[0] / record.n), math.sqrt(w[1] / record.n))
+

@@ -28,7 +28,7 @@ from .errors import SettingError
 from .records import Record
 from .validation import choice, number
 
-__all__ = ["Calibration", "HOLDS", "noise_floor"]
+__all__ = ["Calibration", "HOLDS", "noise_floor", "whiteness", "WHITENESS_LAGS"]
 
 #: How the torque moves between its samples: held (a DAC, a digital controller), linear, or the
 #: causal cubic through the last four samples (a smooth analog torque).
@@ -57,6 +57,9 @@ class Calibration:
         The tissue model of ``initial``.
     how : Mapping[str, str]
         How each value was obtained, for the report.
+    whiteness : (float, float), optional
+        Whiteness of the fit's residuals on theta2, theta4 (:func:`whiteness`: 1 for white
+        noise); None without a fit, or when the fit is at the integrator's own accuracy.
     """
 
     sigma_theta: tuple[float, float]
@@ -67,6 +70,7 @@ class Calibration:
     initial_state: tuple[float, ...] | None = None
     model: str = "kelvin-voigt"
     how: Mapping[str, str] = field(default_factory=dict)
+    whiteness: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         s = tuple(number("Calibration.sigma_theta", v, nonneg=True, unit="rad") for v in self.sigma_theta)
@@ -85,6 +89,11 @@ class Calibration:
             cov.setflags(write=False)
             object.__setattr__(self, "initial_cov", cov)
         object.__setattr__(self, "how", MappingProxyType(dict(self.how)))
+        if self.whiteness is not None:
+            w = tuple(number("Calibration.whiteness", v, nonneg=True) for v in self.whiteness)
+            if len(w) != 2:
+                raise SettingError("Calibration.whiteness must be (theta2, theta4)")
+            object.__setattr__(self, "whiteness", w)
 
     def to_dict(self) -> dict:
         """Plain values for the JSON sidecar."""
@@ -92,7 +101,34 @@ class Calibration:
                "how": dict(self.how)}
         if self.initial is not None:
             out["initial"] = {"model": self.model, "params": list(self.initial)}
+        if self.whiteness is not None:
+            out["residual_whiteness"] = list(self.whiteness)
         return out
+
+
+#: Lags of :func:`whiteness` (at 10 kHz 2 ms, at 2 kHz 10 ms: a jaw period and more).
+WHITENESS_LAGS = 20
+
+
+def whiteness(residual: np.ndarray, lags: int = WHITENESS_LAGS) -> float:
+    """Box-Pierce statistic of ``residual`` (n,) over lags 1..``lags``, divided by ``lags``.
+
+    ``n sum_l rho_l^2 / lags``, rho_l the residual's autocorrelation at lag l: for white noise a
+    chi-square with ``lags`` degrees of freedom over ``lags`` (mean 1, std sqrt(2 / lags) = 0.32;
+    above 5 with probability ~1e-12). The residual of a model that misses part of the record
+    (a torque between samples that no hold reconstructs, a tissue of another model) carries that
+    part, which is correlated from sample to sample: the statistic grows with n. The textbook
+    model check of system identification (MATLAB's ``resid``); written here in numpy because
+    none of the allowed dependencies has it (statsmodels' ``acorr_ljungbox`` would be one).
+    """
+    r = np.asarray(residual, float)
+    r = r - r.mean()
+    n = r.size
+    v = float(np.dot(r, r))
+    if n <= lags + 1 or not v > 0:
+        return math.nan
+    rho = np.array([np.dot(r[:-k], r[k:]) for k in range(1, lags + 1)]) / v
+    return float(n * np.sum(rho ** 2) / lags)
 
 
 def _diff_scale(x: np.ndarray, m: int) -> float:

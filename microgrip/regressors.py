@@ -133,7 +133,8 @@ class Differentiator:
             raise NotIdentifiableError(
                 f"the Savitzky-Golay window ({n} samples = {self.window_s:g} s) needs at least "
                 f"{n + 4} samples, "
-                f"the data has {x.shape[0]}: record longer or shorten Differentiator.window_s"
+                f"the data has {x.shape[0]}: a longer record, or --method oe (which differentiates nothing); "
+                "in Python also a shorter Differentiator(window_s=...)"
             )
         smooth = scipy.signal.savgol_filter(x, n, int(self.polyorder), axis=0, mode="interp")
         rate = scipy.signal.savgol_filter(smooth, 5, 4, deriv=1, delta=dt, axis=0, mode="interp")

@@ -124,6 +124,8 @@ def test_estimate_warns_when_the_model_does_not_explain_the_record(tmp_path, cap
         out = capsys.readouterr().out
         ratios[name] = json.loads((tmp_path / f"{name}_est.json").read_text())["residual_over_noise_floor"]
         assert ("warning: the kelvin-voigt fit leaves residuals" in out) == (name == "noisy"), out
+        if name == "clean":  # nor is it flagged by the whiteness check
+            assert "not white noise" not in out, out
     assert max(abs(r - 1.0) for r in ratios["clean"]) < 0.2
     assert max(ratios["noisy"]) > MISFIT
 
@@ -150,3 +152,11 @@ def test_a_dead_angle_sensor_is_not_an_answer(tmp_path, capsys):
     main(["estimate", str(path)])
     out = capsys.readouterr().out
     assert "theta4 does not vary like a sensor's reading" in out, out
+
+
+def test_a_force_limit_beyond_the_gripper_is_refused(tmp_path, capsys):
+    # 1e300 N was accepted and the grip status reported a target jaw angle of 1e302 rad
+    out = tmp_path / "sim.csv"
+    assert main(["simulate", "--controller", "adaptive-grip", "--force-max", "1e300", "--out", str(out)]) == 2
+    assert "beyond any force this gripper exerts" in capsys.readouterr().err
+    assert not out.exists()

@@ -99,7 +99,7 @@ def at_fit_bound(model: str, names, values, rel: float = 1e-3) -> dict[str, floa
 
 def run(args) -> int:
     import estimators
-    from estimators.calibration import MISFIT, calibrate
+    from estimators.calibration import MISFIT, SHARE, WHITENESS, calibrate, correlated_share
     from estimators.runner import run as run_estimator
 
     from .. import __version__
@@ -198,6 +198,8 @@ def run(args) -> int:
     fit_ratio = hist.attrs.get("residual_over_noise_floor")
     if fit_ratio is not None:
         summary["residual_over_noise_floor"] = [float(r) for r in fit_ratio]
+    if correlated_share(record, cal) is not None:
+        summary["residual_autocorrelation"] = list(correlated_share(record, cal))
     bias = {p: float(last[f"{p}_bias"]) for p in names if f"{p}_bias" in hist.columns}
     if bias:  # a regression estimator's audit (estimators.audit): its bias is inside its std
         summary["bias"] = bias
@@ -222,6 +224,15 @@ def run(args) -> int:
               "(theta4) times the record's model-free noise floor: the record holds something the model does not "
               "explain (noise on the torque columns, other gripper constants: --gripper, another tissue model: "
               "--model, ranked by microgrip select; other units); the estimates and their bounds assume the model")
+    white, share = cal.whiteness, correlated_share(record, cal)
+    if (white is not None and detector is None
+            and any(w > WHITENESS and sh > SHARE for w, sh in zip(white, share, strict=True))):
+        print(f"warning: the {cal.model} fit's residuals are not white noise (autocorrelation {share[0]:.2f} on "
+              f"theta2, {share[1]:.2f} on theta4, whiteness {white[0]:.3g}, {white[1]:.3g}; white noise: "
+              f"{1 / math.sqrt(record.n):.2g} and 1): the model misses "
+              "part of the record, most often the torque between samples (a continuous torque with content near "
+              "the Nyquist frequency, which no hold rebuilds: sample faster, or hold the torque), else another "
+              "tissue model (--model) or coloured sensor noise; the estimates and their bounds may be biased")
     parts = []
     for p, v, sd, b, e in zip(names, values, stds, crlb, estimated, strict=True):
         if not e:

@@ -133,13 +133,18 @@ def _check_sampling(args, gripper) -> None:
                    max_n=MAX_SAMPLES)
 
 
-def _adaptive(args):
+def _adaptive(args, g):
     """The :class:`~microgrip.adaptive.AdaptiveGrip` of the options (each wrong one a one-line SettingError)."""
     from ..adaptive import AdaptiveGrip
+    from ..records import torque_limit
     from ..signals import Multisine, Sine
 
     if args.force_max is None:
         raise SettingError("--controller adaptive-grip needs --force-max F (N, > 0): the force the sample may feel")
+    top = torque_limit(g) / g.l  # the force whose moment at a jaw tip bends a jaw by 1 rad
+    if args.force_max > top:
+        raise SettingError(f"--force-max {args.force_max:g} N is beyond any force this gripper exerts (a jaw bent "
+                           f"by 1 rad presses with {top:.3g} N): give the limit in N, e.g. 1.5e-9")
     if args.torque:
         raise SettingError("--torque replays recorded torques in open loop; drop --controller adaptive-grip")
     if args.hold not in (None, "zoh"):
@@ -181,7 +186,7 @@ def run(args) -> int:
     if args.force_max is not None and args.controller != "adaptive-grip":
         raise SettingError("--force-max sets the adaptive grip's force limit: add --controller adaptive-grip")
     if args.controller == "adaptive-grip":
-        ctrl = _adaptive(args)
+        ctrl = _adaptive(args, g)
     elif args.torque:
         if args.controller == "safe-grip":
             raise SettingError("--torque replays recorded torques in open loop; drop --controller safe-grip")
