@@ -37,7 +37,7 @@ from microgrip.calibrate import HOLDS, noise_floor
 from microgrip.errors import NotIdentifiableError, SettingError, SolverError
 from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
-from microgrip.reconstruct import simulate_sampled
+from microgrip.reconstruct import simulate_sampled, smooth_torque
 from microgrip.records import Record
 from microgrip.tissue import TissueModel, model_class
 from microgrip.validation import choice, integer, pair
@@ -134,8 +134,12 @@ class _Problem:
     """The least-squares problem of one record, one model, one hold, one noise weighting."""
 
     def __init__(self, record: Record, gripper: GripperParams, cls: type[TissueModel], hold: str,
-                 sigma: tuple[float, float], nsub: int, fit_x0: bool, x0_fixed: np.ndarray):
+                 sigma: tuple[float, float], nsub: int, fit_x0: bool, x0_fixed: np.ndarray,
+                 fine: np.ndarray | None = None):
         self.rec = record
+        # the record's band-limited torque on the fine grid (hold 'cubic'), shared by the problems
+        # of one fit: built by the first simulation when not given
+        self.fine = fine
         self.x0_fixed = x0_fixed  # the initial state when it is not fitted
         self.cls = cls
         self.hold = hold
@@ -175,8 +179,10 @@ class _Problem:
         if self._key == key:
             return self._sim
         p, x0 = self.unpack(th, self.x0_fixed)
+        if self.fine is None and self.hold == "cubic" and self.nsub > 1:
+            self.fine = smooth_torque(self.tau, self.nsub)
         x, s = simulate_sampled(x0, self.tau, self.hold, self.rec.dt, self.nsub, self.cls.model_id, p, self.gp,
-                               self.sc, want_sens=mode)
+                               self.sc, want_sens=mode, fine=self.fine)
         self._key, self._sim = key, (x, s)
         return x, s
 
@@ -262,7 +268,8 @@ SCAN_POINTS = 14
 
 
 def _scan_start(record: Record, g: GripperParams, cls: type[TissueModel], hold: str, sigma, nsub: int,
-                x0: np.ndarray, start: np.ndarray, unusable: np.ndarray, project: bool = True) -> np.ndarray:
+                x0: np.ndarray, start: np.ndarray, unusable: np.ndarray, project: bool = True,
+                fine: np.ndarray | None = None) -> np.ndarray:
     """``start`` with each parameter the regression could not give (``unusable``: a non-positive or
     non-finite estimate, e.g. the c of a nearly undamped sample) replaced by the minimum of a
     :data:`SCAN_POINTS`-point log scan of its range, the others held.
@@ -275,11 +282,12 @@ def _scan_start(record: Record, g: GripperParams, cls: type[TissueModel], hold: 
     (~16 ms on 5000 samples). From the middle of the range instead, the trust-region search
     walked six decades: 41 simulations on the opening of a c = 8.4e-11 record. With
     ``project=False`` (``x0`` already fitted, e.g. on the record's opening) the cost is the plain
-    residual, one simulation without sensitivities per point.
+    residual, one simulation without sensitivities per point. ``fine``: the record's band-limited
+    torque at ``nsub`` (see ``_Problem``).
     """
     if not unusable.any():
         return start
-    prob = _Problem(record, g, cls, hold, sigma, nsub, True, x0)
+    prob = _Problem(record, g, cls, hold, sigma, nsub, True, x0, fine)
     prob.sens_mode = "cheap" if project else "none"
     b = LOG_BOUNDS[cls.model]
     best = start.copy()
@@ -385,10 +393,13 @@ def _newey_west(g: np.ndarray, lag: int) -> np.ndarray:
     return S
 
 
-def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(reported, Fisher bound) covariance of log p, the initial state a nuisance."""
+def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray, sigma=None) -> tuple[np.ndarray, np.ndarray]:
+    """(reported, Fisher bound) covariance of log p, the initial state a nuisance; ``res`` the
+    residuals over ``sigma`` (rad, per angle; ``prob``'s own by default), the weighting of both."""
     prob.sens_mode = "exact"
-    J = prob.jacobian(th)  # (2n, q), residuals already divided by sigma
+    J = prob.jacobian(th)  # (2n, q), residuals already divided by prob.sigma
+    if sigma is not None:  # the same sensitivities at another weighting: rows rescaled per angle
+        J = J * np.tile(prob.sigma / np.asarray(sigma, float), len(J) // 2)[:, None]
     q = J.shape[1]
     A = J.T @ J
     d = np.sqrt(np.diag(A))
@@ -489,6 +500,8 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     else:
         sigma = pair("oe: sigma_theta", sigma_theta, "rad, theta2 and theta4", positive=True)
         refine = False
+    # the band-limited torque of a 'cubic' hold on the fit's grid, once for every problem of this fit
+    fine = smooth_torque(np.ascontiguousarray(record.tau), nsub) if hold == "cubic" and nsub > 1 else None
     nfev_pre = 0
     if prefit and start is None and start_state is None and fit_initial_state and record.n >= PREFIT_MIN:
         try:
@@ -506,8 +519,10 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
             with np.errstate(invalid="ignore"):
                 vague |= ~(np.sqrt(np.diag(pre.crlb)) < pre.params)
             if vague.any() and cls.model == "kelvin-voigt":
+                # at the integrator's own step (half the fit's at 10 kHz): the scan only picks a
+                # start among points a factor 3 apart, and these are whole-record simulations
                 start = _scan_start(record, g, cls, hold, pre.sigma_theta if sigma_theta is None else sigma_theta,
-                                    nsub, pre.x0, start, vague, project=False)
+                                    default_substeps(record.dt, g), pre.x0, start, vague, project=False)
     x0_guess = _initial_state(record, nx)
     if start_state is not None:
         guess = np.asarray(start_state, float).ravel()
@@ -524,12 +539,13 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
             w = matched_start(cls.model, *w, typical_compression(record, g)) if np.all(w > 0) else None
         start = _positive_start(w if w is not None else [math.nan] * len(cls.param_names), cls)
         if w is not None and cls.model == "kelvin-voigt":
-            start = _scan_start(record, g, cls, hold, sigma, nsub, x0_guess, start, ~(np.isfinite(w) & (w > 0)))
+            start = _scan_start(record, g, cls, hold, sigma, nsub, x0_guess, start, ~(np.isfinite(w) & (w > 0)),
+                                fine=fine)
     else:
         start = _positive_start(np.asarray(start, float).ravel(), cls)
 
     def solve(sig, th0, budget):
-        prob = _Problem(record, g, cls, hold, sig, nsub, fit_initial_state, x0_guess)
+        prob = _Problem(record, g, cls, hold, sig, nsub, fit_initial_state, x0_guess, fine)
         try:
             return prob, _lsq(prob, th0, budget)
         except SolverError:
@@ -589,14 +605,10 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     rss = np.sum(res ** 2, axis=0)
     sig_ml = np.sqrt(rss / n)
     loglik = float(-0.5 * n * np.sum(np.log(2 * math.pi * np.maximum(sig_ml, 1e-300) ** 2) + 1.0))
-    # covariances at the ML noise level
-    prob_ml = _Problem(record, g, cls, hold, tuple(np.maximum(sig_ml, 1e-300)), nsub, fit_initial_state, x0_guess)
-    if fit_initial_state:
-        th_ml = np.concatenate([th[: prob.np], th[prob.np:] * prob.sc / prob_ml.sc])
-    else:
-        th_ml = th
-    r_ml = (res / prob_ml.sigma).ravel()
-    rep_log, fisher_log = _covariances(prob_ml, th_ml, r_ml)
+    # covariances at the ML noise level, from the solver's last simulation when it was at the
+    # optimum (the log-p block does not depend on how the state's columns are scaled)
+    sig_w = np.maximum(sig_ml, 1e-300)
+    rep_log, fisher_log = _covariances(prob, th, (res / sig_w).ravel(), sig_w)
     p, x0 = prob.unpack(th, x0_guess)
     lo, hi = prob.bounds()
     at_bound = tuple(name for i, name in enumerate(cls.param_names)

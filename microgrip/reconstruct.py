@@ -93,16 +93,22 @@ def causal_cubic_error(tau: np.ndarray, m: int = 8) -> np.ndarray:
     return np.std(causal - means, axis=0)
 
 
-def simulate_sampled(x0, tau, hold: str, h: float, nsub: int, model_id: int, p, gp, sc=None, want_sens=False):
+def simulate_sampled(x0, tau, hold: str, h: float, nsub: int, model_id: int, p, gp, sc=None, want_sens=False,
+                     fine=None):
     """:func:`microgrip.integrate.simulate_record` for offline use (same arguments and returns).
 
     With ``hold='cubic'`` and ``nsub > 1`` the torque is reconstructed by :func:`smooth_torque` on a
     grid ``nsub`` times finer and simulated there with one step per fine interval; the states (and
     sensitivities) at the record's samples are returned. Otherwise it is ``simulate_record``.
+    ``fine``: ``smooth_torque(tau, nsub)`` computed once by a caller that simulates the same
+    torques many times (an output-error fit: ~10 ms a call on 40000 samples).
     """
     if hold != "cubic" or nsub <= 1:
         return simulate_record(x0, tau, hold, h, nsub, model_id, p, gp, sc, want_sens)
-    fine = smooth_torque(tau, nsub)
+    if fine is None:
+        fine = smooth_torque(tau, nsub)
+    elif fine.shape != ((tau.shape[0] - 1) * nsub + 1, tau.shape[1]):
+        raise ValueError(f"simulate_sampled: fine has shape {fine.shape}, not smooth_torque(tau, {nsub})'s")
     states, sens = simulate_record(x0, fine, hold, h / nsub, 1, model_id, p, gp, sc, want_sens)
     return states[::nsub].copy(), (None if sens is None else sens[::nsub].copy())
 
