@@ -361,17 +361,25 @@ def _grid_starts(cls: type[TissueModel], base: np.ndarray, delta: float = 1e-6) 
     return [np.array([c, k]) for c in np.geomspace(1e-11, 1e-2, 6) for k in np.geomspace(1e-6, 1e-1, 6)]
 
 
+#: The fit stops when an accepted step changes the log-likelihood by less than this (with the
+#: residuals weighted by the noise, the cost is -log-likelihood + const): the parameters are then
+#: within ~sqrt(2e-5) = 0.005 sigma of the optimum.
+LOGLIK_TOL = 1e-5
+
+
 def _lsq(prob: _Problem, th0: np.ndarray, max_nfev: int):
     lo, hi = prob.bounds()
     th0 = np.clip(th0, lo + 1e-9, hi - 1e-9)
-    # tolerances 1e-10: a step of 1e-10 in log p is 1e-6 of the best bound seen (~1e-4 relative), and
-    # a cost change of 1e-10 of the cost (~n/2) is ~1e-5 in log-likelihood on the longest records;
-    # at 1e-12 a fit restarted from a converged one (the calibration's) took 3-7 more simulations
-    # for a log-likelihood change of 1e-6, at 1e-10 it takes 2
+    # xtol, gtol 1e-10: a step of 1e-10 in log p is 1e-6 of the best bound seen (~1e-4 relative);
+    # ftol from LOGLIK_TOL over the cost at the noise level (one per sample: two residuals of unit
+    # variance), not a fixed 1e-10 of the cost, which asked 4e-6 of a 4 s, 10 kHz record and took
+    # 2-3 more whole-record simulations for a log-likelihood change of 1e-5 (at 1e-12 a fit
+    # restarted from a converged one took 3-7 more for 1e-6)
+    ftol = max(1e-10, LOGLIK_TOL / max(prob.rec.n, 1))
     with np.errstate(all="ignore"):
         try:
             return scipy.optimize.least_squares(prob.residuals, th0, jac=prob.jacobian, bounds=(lo, hi),
-                                                method="trf", x_scale="jac", xtol=1e-10, ftol=1e-10, gtol=1e-10,
+                                                method="trf", x_scale="jac", xtol=1e-10, ftol=ftol, gtol=1e-10,
                                                 max_nfev=max_nfev)
         except ValueError as exc:
             # "Residuals are not finite in the initial point", or its SVD's "array must not contain
