@@ -90,7 +90,9 @@ def at_fit_bound(model: str, names, values, rel: float = 1e-3) -> dict[str, floa
     box = LOG_BOUNDS.get(model, {})
     out = {}
     for p, v in zip(names, values, strict=True):
-        if p in box and math.isfinite(v) and v > 0:
+        # (Hunt-Crossley's exponent n is bounded by the model's own range, 1-2.5, where a fit may
+        # rightly end: n = 1 is a linear spring-damper)
+        if p in box and p != "n" and math.isfinite(v) and v > 0:
             for b in box[p]:
                 if abs(math.log(v / b)) <= rel:
                     out[p] = b
