@@ -136,20 +136,21 @@ def test_a_dead_angle_sensor_is_not_an_answer(tmp_path, capsys):
     # with theta4 frozen at its mean instead, the estimate says the channel has no sensor noise
     sim = tmp_path / "sim.csv"
     assert main(["simulate", "--c", "3e-5", "--k", "8e-4", "--controller", "open-loop", "--input", "multisine",
-                 "--duration", "0.5", "--snr-db", "40", "--seed", "3", "--quiet", "--out", str(sim)]) == 0
+                 "--duration", "0.3", "--snr-db", "40", "--seed", "3", "--quiet", "--out", str(sim)]) == 0
     df = pd.read_csv(sim)[["t", "theta2", "theta4", "tau2", "tau4"]]
     dead = df.assign(theta4=0.0, tau4=0.0)
     path = tmp_path / "dead.csv"
     dead.to_csv(path, index=False)
     capsys.readouterr()
-    assert main(["estimate", str(path), "--out", str(tmp_path / "est.csv")]) == 3
+    # (the hold given: the three holds' fits of a record no hold explains would triple the time)
+    assert main(["estimate", str(path), "--torque-hold", "cubic", "--out", str(tmp_path / "est.csv")]) == 3
     err = capsys.readouterr().err
     assert "no parameter is identifiable" in err and "ends on its bound" in err and "dead sensor" in err, err
     assert not list(tmp_path.glob("est*"))
     frozen = df.assign(theta4=float(df.theta4.mean()))
     path = tmp_path / "frozen.csv"
     frozen.to_csv(path, index=False)
-    main(["estimate", str(path)])
+    main(["estimate", str(path), "--torque-hold", "cubic"])
     out = capsys.readouterr().out
     assert "theta4 does not vary like a sensor's reading" in out, out
 
