@@ -69,6 +69,9 @@ LOG_BOUNDS = {
     "hunt-crossley": {"k": (1e-12, 1e15), "b": (1e-15, 1e20), "n": (1.0, 2.5)},
     "zener": {"k_e": (1e-10, 1e3), "k_m": (1e-10, 1e3), "c_m": (1e-15, 1.0)},
 }
+#: Parameters whose LOG_BOUNDS are the model's own range, where a fit may rightly end (Hunt-Crossley's
+#: exponent n, 1-2.5: n = 1 is a linear spring-damper), not a bound far outside any tissue.
+MODEL_RANGE = frozenset({"n"})
 _RATE_SMOOTH = 0.002  # s: window of the polynomial fit that gives the initial rates
 
 

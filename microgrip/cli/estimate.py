@@ -85,14 +85,12 @@ def at_fit_bound(model: str, names, values, rel: float = 1e-3) -> dict[str, floa
     """The parameters whose output-error fit ``values`` (SI) ends on the fit's bound
     (:data:`estimators.oe.LOG_BOUNDS`, far outside any tissue), with that bound: the record does
     not determine them, whatever the bound's curvature there says."""
-    from estimators.oe import LOG_BOUNDS
+    from estimators.oe import LOG_BOUNDS, MODEL_RANGE
 
     box = LOG_BOUNDS.get(model, {})
     out = {}
     for p, v in zip(names, values, strict=True):
-        # (Hunt-Crossley's exponent n is bounded by the model's own range, 1-2.5, where a fit may
-        # rightly end: n = 1 is a linear spring-damper)
-        if p in box and p != "n" and math.isfinite(v) and v > 0:
+        if p in box and p not in MODEL_RANGE and math.isfinite(v) and v > 0:
             for b in box[p]:
                 if abs(math.log(v / b)) <= rel:
                     out[p] = b
@@ -200,8 +198,9 @@ def run(args) -> int:
     fit_ratio = hist.attrs.get("residual_over_noise_floor")
     if fit_ratio is not None:
         summary["residual_over_noise_floor"] = [float(r) for r in fit_ratio]
-    if correlated_share(record, cal) is not None:
-        summary["residual_autocorrelation"] = list(correlated_share(record, cal))
+    share = correlated_share(record, cal)
+    if share is not None:
+        summary["residual_autocorrelation"] = list(share)
     bias = {p: float(last[f"{p}_bias"]) for p in names if f"{p}_bias" in hist.columns}
     if bias:  # a regression estimator's audit (estimators.audit): its bias is inside its std
         summary["bias"] = bias
@@ -226,7 +225,7 @@ def run(args) -> int:
               "(theta4) times the record's model-free noise floor: the record holds something the model does not "
               "explain (noise on the torque columns, other gripper constants: --gripper, another tissue model: "
               "--model, ranked by microgrip select; other units); the estimates and their bounds assume the model")
-    white, share = cal.whiteness, correlated_share(record, cal)
+    white = cal.whiteness
     if (white is not None and detector is None
             and any(w > WHITENESS and sh > SHARE for w, sh in zip(white, share, strict=True))):
         print(f"warning: the {cal.model} fit's residuals are not white noise (autocorrelation {share[0]:.2f} on "
