@@ -705,16 +705,34 @@ def crest_phases(freqs, amps, gains, lo, hi, t, *, starts: int = 6, seed: int = 
 # ---------------------------------------------------------------------------------------------
 # Exact records: simulation, information, bounds
 # ---------------------------------------------------------------------------------------------
-def _marginal_var(F: np.ndarray, n_p: int) -> np.ndarray:
-    """Diagonal of the leading (n_p, n_p) block of F^-1 (the rest a nuisance); inf if singular."""
+def _marginal_cov(F: np.ndarray, n_p: int) -> np.ndarray:
+    """The leading (n_p, n_p) block of F^-1 (the rest a nuisance); all inf if F is singular."""
     d = np.sqrt(np.abs(np.diag(F)))
     if not np.all(d > 0):
-        return np.full(n_p, np.inf)
+        return np.full((n_p, n_p), np.inf)
     Fn = F / np.outer(d, d)
     w, v = np.linalg.eigh(Fn)
     if w[0] <= 1e-13 * w[-1]:
-        return np.full(n_p, np.inf)
-    return np.diag((v / w) @ v.T)[:n_p] / d[:n_p] ** 2
+        return np.full((n_p, n_p), np.inf)
+    return ((v / w) @ v.T)[:n_p, :n_p] / np.outer(d[:n_p], d[:n_p])
+
+
+def _marginal_var(F: np.ndarray, n_p: int) -> np.ndarray:
+    """Diagonal of the leading (n_p, n_p) block of F^-1 (the rest a nuisance); inf if singular."""
+    return np.diag(_marginal_cov(F, n_p)).copy()
+
+
+def _marginal_score(F: np.ndarray, n_p: int, criterion: str) -> float:
+    """:func:`_score` of the parameters' marginal information (the inverse of their covariance
+    block, the rest of ``F`` a nuisance): -log det of that block ('d') or -log of its trace ('a');
+    -inf if ``F`` is singular."""
+    C = _marginal_cov(F, n_p)
+    if not np.all(np.isfinite(C)):
+        return -math.inf
+    try:
+        return _score(np.linalg.inv(C), criterion)
+    except np.linalg.LinAlgError:
+        return -math.inf
 
 
 def _crlb_of(F: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -1189,16 +1207,41 @@ def _check_offset(tissue, g, limits, off):
                            f"turns a jaw by {np.max(np.abs(y[2:])):.3g} rad, beyond theta_max = {hi[2]:.3g} rad")
 
 
+def _offset_grid(tissue, g, limits, n_grid) -> list[float]:
+    """``n_grid`` static torques (N m, closing) from 2 % (0 if the sample may be pulled in tension;
+    Hunt-Crossley contact never may) to 95 % of the feasible range :func:`_static_limit`."""
+    top = _static_limit(tissue, g, limits)
+    start = 0.0 if (tissue.model != "hunt-crossley" and not limits.keep_contact) else 0.02
+    return [float(v) for v in -np.linspace(start, 0.95, n_grid) * top]
+
+
+def _refine_offset(val, grid, steps: int) -> None:
+    """Evaluate ``val`` (larger is better, -inf where infeasible) on ``grid``, then golden section
+    between the best grid point's neighbours for ``steps`` steps (``val`` caches what it saw; the
+    caller takes the best of it). Raises SettingError if no grid point is feasible."""
+    vals = [val(x) for x in grid]
+    if not np.isfinite(max(vals)):
+        raise SettingError("design-excitation: no excitation satisfies the limits at any offset (the operating point "
+                           "uses up the torque, compression or angle range)")
+    if len(grid) > 2:
+        i = int(np.argmax(vals))
+        lo, hi = sorted((grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]))
+        phi = (math.sqrt(5.0) - 1.0) / 2.0
+        x1, x2 = hi - phi * (hi - lo), lo + phi * (hi - lo)
+        for _ in range(steps):
+            if val(x1) > val(x2):
+                hi, x2 = x2, x1
+                x1 = hi - phi * (hi - lo)
+            else:
+                lo, x1 = x1, x2
+                x2 = lo + phi * (hi - lo)
+
+
 def _search_offset(tissue, g, freqs, sigma, limits, t_eval, max_tones, seed, n_grid, fixed, rate, criterion):
     """Best candidate over the offsets: a grid over the feasible closing range, then golden section
     between the best grid point's neighbours. The search estimates the crest factor with Schroeder
     phases; the phases of the winner are optimised afterwards."""
-    if fixed is not None:
-        grid = [float(fixed)]
-    else:
-        top = _static_limit(tissue, g, limits)
-        start = 0.0 if (tissue.model != "hunt-crossley" and not limits.keep_contact) else 0.02
-        grid = [float(v) for v in -np.linspace(start, 0.95, n_grid) * top]
+    grid = [float(fixed)] if fixed is not None else _offset_grid(tissue, g, limits, n_grid)
     cache: dict[float, _Candidate | None] = {}
 
     def val(tau0):
@@ -1209,22 +1252,7 @@ def _search_offset(tissue, g, freqs, sigma, limits, t_eval, max_tones, seed, n_g
         c = cache[tau0]
         return -math.inf if c is None else c.score
 
-    vals = [val(x) for x in grid]
-    if not np.isfinite(max(vals)):
-        raise SettingError("design-excitation: no excitation satisfies the limits at any offset (the operating point "
-                           "uses up the torque, compression or angle range)")
-    if len(grid) > 2:
-        i = int(np.argmax(vals))
-        lo, hi = sorted((grid[max(i - 1, 0)], grid[min(i + 1, len(grid) - 1)]))
-        phi = (math.sqrt(5.0) - 1.0) / 2.0
-        x1, x2 = hi - phi * (hi - lo), lo + phi * (hi - lo)
-        for _ in range(6):
-            if val(x1) > val(x2):
-                hi, x2 = x2, x1
-                x1 = hi - phi * (hi - lo)
-            else:
-                lo, x1 = x1, x2
-                x2 = lo + phi * (hi - lo)
+    _refine_offset(val, grid, 6)
     return max((c for c in cache.values() if c is not None), key=lambda c: c.score)
 
 
