@@ -45,9 +45,15 @@ Method
    bound is the record's Cramer-Rao bound from the exact sensitivities d x_n / d(x0, log p), the
    initial state a nuisance (as in ``estimators.bounds``).
 
-The yardstick is the simulator's default open-loop multisine (:data:`DEFAULT_INPUT`), as it is,
-scaled up to the same torque and compression limits (:func:`default_bounds`), and scaled to the
-designed record's RMS torque (:func:`default_bounds_rms`; its response then exceeds the limits).
+The yardstick is the simulator's default open-loop multisine (:data:`DEFAULT_INPUT`): as it is,
+scaled up (offset and tones together) to the same torque, compression and angle limits but not to
+contact (:func:`default_bounds`: it then pulls the sample in tension), scaled to the designed
+record's RMS torque (:func:`default_bounds_rms`; its response then exceeds the limits), and at
+the same limits (:func:`default_bounds_same_limits`): its tones faded in like the design's dither
+and scaled, its static offset re-chosen on the same criterion, so that its simulated response
+keeps every limit the design keeps, contact included. The last is the fair comparison; it sits at
+the compression bound, where k's static information is largest, so on viscous samples its k bound
+is close to (or below) the design's.
 """
 
 from __future__ import annotations
@@ -88,6 +94,7 @@ __all__ = [
     "scale_to_limits",
     "default_bounds",
     "default_bounds_rms",
+    "default_bounds_same_limits",
     "design_excitation",
     "load_dither",
 ]
@@ -948,6 +955,113 @@ def default_bounds_rms(tissue: TissueModel, duration: float, rate: float, rms: f
     return _crlb_record(tau, rate, tissue, sigma, g, grip), s, Y
 
 
+def _default_same_limits_parts(t: np.ndarray, start: float, ramp: float,
+                               grip: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(fade-in of the offset from t = 0, the default's tones (N m) faded in from ``start``) at ``t``
+    s, both over ``ramp`` s as in the design's record: the torque (open loop) or dither (safe grip)
+    is ``w * offset + scale * tones``. The tones: :data:`DEFAULT_INPUT` without its offset, or
+    :data:`SAFE_GRIP_DEFAULT` (``grip``); Schroeder phases."""
+    tones = (SAFE_GRIP_DEFAULT if grip else replace(DEFAULT_INPUT, offset=0.0))(t)
+    return _fade(t, ramp), _fade(t - start, ramp) * (t >= start) * tones
+
+
+def _default_same_limits_torque(t: np.ndarray, offset: float, scale: float, start: float, ramp: float,
+                                grip: bool = False) -> np.ndarray:
+    """tau2 (N m) of the default at the same limits with the static torque ``offset`` (N m) and the
+    tones scaled by ``scale`` (under the safe grip, ``grip``: the dither, offset 0)."""
+    w, tones = _default_same_limits_parts(t, start, ramp, grip)
+    return w * offset + scale * tones
+
+
+def default_bounds_same_limits(tissue: TissueModel, duration: float, rate: float, limits: Limits, sigma,
+                               gripper: GripperParams | None = None, *, grip=None, start: float, ramp: float,
+                               offsets: int = 8, criterion: str = "d"):
+    """Predicted bound (exact sensitivities) of the default multisine held to every one of ``limits``.
+
+    The yardstick "the default at the same limits": unlike :func:`default_bounds`' scaled default it
+    keeps contact (``u <= 0``) when ``limits`` does, as the design does, and its static offset is
+    chosen for it rather than scaled with the tones.
+
+    Open loop: the default's 8 tones (:data:`DEFAULT_INPUT` without its offset, Schroeder phases)
+    faded in over ``ramp`` from ``start`` (the design's dither start), plus a static closing offset
+    faded in over ``ramp`` from t = 0. For each offset on the design's grid (``offsets`` points over
+    the feasible closing range, then 4 golden-section steps) the tones are scaled to the largest
+    factor whose simulated response keeps every limit (the margin once the fade-in is over), and the
+    offset kept is the one whose record scores best on ``criterion`` (the design's: 'd' minus the
+    log det, 'a' minus the log trace of the covariance of log p from the exact Fisher information,
+    the initial state a nuisance). Hunt-Crossley contact is always kept. Under the safe grip
+    ``grip``: the dither :data:`SAFE_GRIP_DEFAULT`, faded in the same way (as it is, from t = 0,
+    it would pull the sample in tension before the grip has closed), scaled to every limit; no
+    offset (the set-point fixes the operating point).
+
+    Parameters
+    ----------
+    tissue : TissueModel
+        The sample (the design's prior guess).
+    duration, rate : float
+        Record length (s) and sample rate (Hz).
+    limits : Limits
+        The limits the design keeps.
+    sigma : float or (float, float)
+        Angle noise std (theta2, theta4), rad.
+    gripper : GripperParams, optional
+        The gripper (default constants).
+    grip : SafeGrip, optional
+        Under the safe grip: the controller (its ``tau_max``, ``u_min`` those of ``limits``).
+    start, ramp : float
+        When the tones start and how long the fade-ins take, s.
+    offsets : int
+        Offsets on the grid.
+    criterion : {'d', 'a'}
+        What the offset maximises (as :func:`design_excitation`'s ``criterion``).
+
+    Returns
+    -------
+    (crlb, scale, offset, Y)
+        The 1-sigma bound of each parameter (SI), the tones' factor on the default's amplitude, the
+        static torque (N m; 0 under the safe grip) and the simulated response (n, 4) of
+        :data:`CHANNELS`.
+
+    Raises
+    ------
+    SettingError
+        No offset on the grid leaves the tones any room within the limits.
+    """
+    g = gripper or GripperParams()
+    criterion = choice("default_bounds_same_limits: criterion", criterion, CRITERIA)
+    offsets = integer("default_bounds_same_limits: offsets", offsets, lo=1, hi=100)
+    if tissue.model == "hunt-crossley":  # no force out of contact: the sample would just let go
+        limits = replace(limits, keep_contact=True)
+    t = _times(duration, rate)
+    w_offset, tones = _default_same_limits_parts(t, start, ramp, grip is not None)
+    peak = float(np.max(np.abs(tones)))
+    if grip is not None:
+        s, tau, Y = _fit_scale(tissue, g, limits, t, rate, np.zeros_like(t), tones, grip, steady=t >= start + ramp,
+                               s_start=limits.tau_max / peak)
+        return _crlb_record(tau, rate, tissue, sigma, g, grip), float(s), 0.0, Y
+    n_p = len(tissue.as_array())
+    cache: dict[float, tuple | None] = {}
+
+    def val(tau0):
+        tau0 = float(tau0)
+        if tau0 not in cache:
+            try:
+                s, tau, Y = _fit_scale(tissue, g, limits, t, rate, w_offset * tau0, tones, None,
+                                       steady=t >= start + ramp, s_start=(limits.tau_max - abs(tau0)) / peak)
+            except SettingError:  # the offset alone breaks a limit (the fade-in's overshoot, say)
+                cache[tau0] = None
+            else:
+                info = record_information(tau, rate, tissue, sigma, g, hold="linear")
+                cache[tau0] = (_marginal_score(info["F"], n_p, criterion), info["crlb"], s, Y)
+        c = cache[tau0]
+        return -math.inf if c is None else c[0]
+
+    _refine_offset(val, _offset_grid(tissue, g, limits, offsets), 4)
+    tau0 = max((x for x, c in cache.items() if c is not None), key=lambda x: cache[x][0])
+    _, crlb, s, Y = cache[tau0]
+    return crlb, float(s), tau0, Y
+
+
 # ---------------------------------------------------------------------------------------------
 # The design
 # ---------------------------------------------------------------------------------------------
@@ -977,6 +1091,13 @@ class ExcitationDesign:
     achieved, achieved_default_scaled : dict
         Max |tau2|, min and max u, max |theta| of the simulated responses, and whether they are
         within the limits.
+    crlb_default_same_limits : numpy.ndarray or None
+        The same for the default at the same limits (:func:`default_bounds_same_limits`): its
+        tones scaled by ``default_same_limits_scale`` (a factor on the default's amplitude) and its
+        static torque re-chosen (``default_same_limits_offset``, N m; 0 under the safe grip) so that
+        its simulated response keeps every limit the design keeps, contact included;
+        ``achieved_default_same_limits`` is that response's dict as ``achieved``. None (and nan)
+        without ``compare``.
     """
 
     tissue: TissueModel
@@ -1005,6 +1126,10 @@ class ExcitationDesign:
     crlb_default_rms: np.ndarray | None = None
     default_rms_scale: float = math.nan
     achieved_default_rms: dict | None = None
+    crlb_default_same_limits: np.ndarray | None = None
+    default_same_limits_scale: float = math.nan
+    default_same_limits_offset: float = math.nan
+    achieved_default_same_limits: dict | None = None
 
     @property
     def rms_torque(self) -> float:
@@ -1018,6 +1143,17 @@ class ExcitationDesign:
     def signal(self) -> Replay:
         """The designed torque on jaw 2 (or the dither) as a signal for ``OpenLoop``/``SafeGrip``."""
         return Replay(tuple(self.t.tolist()), tuple(self.tau2.tolist()))
+
+    def default_same_limits_signal(self) -> Signal:
+        """The default at the same limits as a signal: open loop its whole torque on jaw 2, under
+        the safe grip its dither (the record it was bounded on, to replay with ``OpenLoop`` or
+        ``SafeGrip(excitation=...)``)."""
+        s = self.default_same_limits_scale
+        if not math.isfinite(s):
+            raise SettingError("the default at the same limits was not computed (design_excitation(compare=False))")
+        tau = _default_same_limits_torque(self.t, self.default_same_limits_offset, s, self.dither_start, self.ramp,
+                                          self.controller != "open-loop")
+        return Replay(tuple(self.t.tolist()), tuple(tau.tolist()))
 
     def table(self):
         """The record to write: ``t, tau2, tau4`` (open loop) or ``t, tau2_dither`` (safe grip)."""
@@ -1056,6 +1192,11 @@ class ExcitationDesign:
             "default_same_rms_crlb": None if self.crlb_default_rms is None else named(self.crlb_default_rms),
             "default_rms_scale": self.default_rms_scale,
             "achieved_default_same_rms": self.achieved_default_rms,
+            "default_same_limits_crlb": None if self.crlb_default_same_limits is None else
+            named(self.crlb_default_same_limits),
+            "default_same_limits_scale": self.default_same_limits_scale,
+            "default_same_limits_offset_Nm": self.default_same_limits_offset,
+            "achieved_default_same_limits": self.achieved_default_same_limits,
             "achieved": self.achieved,
             "achieved_default_scaled": self.achieved_default_scaled,
             "notes": list(self.notes),
@@ -1286,7 +1427,9 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     seed : int
         Seed of the random phase starts.
     compare : bool
-        Also compute the default's bounds (as it is and scaled to the limits).
+        Also compute the default's bounds: as it is, scaled to the limits (not contact), at the
+        same RMS torque, and at the same limits (:func:`default_bounds_same_limits`, ~1 s more on
+        a 1 s record at 10 kHz).
     criterion : {'d', 'a'}
         What the design maximises: 'd' the determinant of the Fisher information (the volume of
         the confidence region), 'a' minus the sum of the parameters' squared relative bounds
@@ -1379,19 +1522,25 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     s_def, ach_def = math.nan, {}
     out_tau2 = tau[:, 0] if grip is None else w_dither * s * dither
     crlb_rms, s_rms, ach_rms = None, math.nan, {}
+    crlb_same, s_same, off_same, ach_same = None, math.nan, math.nan, None
     if compare:
         crlb_def, crlb_def_s, s_def, Y_def = default_bounds(tissue, duration, rate, limits, sigma, g, grip=grip)
         ach_def = _achieved(Y_def, replace(limits, keep_contact=False), g)
         crlb_rms, s_rms, Y_rms = default_bounds_rms(tissue, duration, rate, float(np.sqrt(np.mean(out_tau2 ** 2))),
                                                     sigma, g, grip=grip)
         ach_rms = _achieved(Y_rms, limits, g)
+        crlb_same, s_same, off_same, Y_same = default_bounds_same_limits(
+            tissue, duration, rate, limits, sigma, g, grip=grip, start=start, ramp=ramp, offsets=offsets,
+            criterion=criterion)
+        ach_same = _achieved(Y_same, limits, g)
     notes = (f"criterion: {'det of the Fisher information' if criterion == 'd' else 'sum of squared relative bounds'}",
              f"cost mix over {', '.join(CHANNELS)}: {', '.join(f'{a:g}' for a in best.alpha)}",
              f"dither scaled by {s:.4g} to the simulated response's limits")
     return ExcitationDesign(tissue, mode, duration, rate, limits, tuple(float(v) for v in sigma), t, out_tau2,
                             np.zeros_like(t), best.freqs.copy(), best.amps * s, phases, float(tau0), float(ramp),
                             float(start), crlb, crlb_lin, crlb_def, crlb_def_s, float(s_def), _achieved(Y, limits, g),
-                            ach_def, notes, crlb_rms, float(s_rms), ach_rms)
+                            ach_def, notes, crlb_rms, float(s_rms), ach_rms, crlb_same, float(s_same),
+                            float(off_same), ach_same)
 
 
 def load_dither(path) -> Replay:
