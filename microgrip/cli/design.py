@@ -3,7 +3,8 @@
 Writes the torque record (open loop: ``t, tau2, tau4`` to replay with ``microgrip simulate
 --torque``; safe grip: ``t, tau2_dither`` to add to the controller's tau2) and a JSON sidecar with
 the design, and prints the predicted Cramér-Rao bound of each parameter beside the default
-multisine's (see :mod:`microgrip.excitation`).
+multisine's: as it is, scaled to the limits (not contact), at the same RMS torque, and at the
+same limits (tones scaled, offset re-chosen, contact kept; see :mod:`microgrip.excitation`).
 """
 
 from __future__ import annotations
@@ -162,6 +163,14 @@ def run(args) -> int:
     ok = "within" if design.achieved_default_rms["within_limits"] else "outside"
     print(f"against the default multisine scaled x{design.default_rms_scale:.3g} to the same RMS torque "
           f"{design.rms_torque:.3g} N m (its response {ok} the limits): " + ", ".join(parts))
+    if design.crlb_default_same_limits is not None:
+        parts = [f"{name} ratio {_fmt(v / d1)} ({_fmt(d1)})"
+                 for name, v, d1 in zip(design.param_names, design.crlb, design.crlb_default_same_limits, strict=True)]
+        how = (f"its tones scaled x{design.default_same_limits_scale:.3g} and its offset re-chosen "
+               f"({design.default_same_limits_offset:.3g} N m)" if design.controller == "open-loop" else
+               f"its dither scaled x{design.default_same_limits_scale:.3g}")
+        contact = "contact kept" if limits.keep_contact or tissue.model == "hunt-crossley" else "tension allowed"
+        print(f"against the default multisine at the same limits ({how}, {contact}): " + ", ".join(parts))
     sig = design.sigma_theta
     how = "given" if args.sigma_theta else "40 dB re each angle's RMS under the default multisine"
     print(f"angle noise sigma_theta = {sig[0]:.3g}, {sig[1]:.3g} rad ({how}); the bounds scale with it, the ratios "
