@@ -4,7 +4,7 @@ Random Kelvin-Voigt tissues (seeded; c log-uniform in 1e-9..1e-3 N s/m, k in 1e-
 designed for with :func:`microgrip.excitation.design_excitation` at the true tissue (the prior
 guess is right), open loop, 4 s at 10 kHz, limits tau_max = 1e-8 N m, u_min = -30e-6 m (contact
 and the angle bound of :class:`microgrip.excitation.Limits` on by default), angle noise 40 dB re
-the default input's angles (absolute, the same for every signal of a tissue). Three signals:
+the default input's angles (absolute, the same for every signal of a tissue). The signals:
 
 * ``designed``: the design's torque record;
 * ``default``: :data:`microgrip.excitation.DEFAULT_INPUT` (Multisine(5e-11, 2, 200, 8, offset -1e-10));
@@ -13,15 +13,21 @@ the default input's angles (absolute, the same for every signal of a tissue). Th
   pulls the sample in tension at any scale).
 * ``rms``: the default, offset and tones scaled together to the designed record's RMS torque
   (predicted bound only; the limits are not enforced: the comparison at equal torque power).
+* ``same``: the default at the same limits
+  (:func:`microgrip.excitation.default_bounds_same_limits`): its tones faded in like the design's
+  dither and scaled, its static offset re-chosen by the design's criterion, so that its simulated
+  response keeps every limit the design keeps, contact included (columns ``pred_same_*``); its
+  torque record is replayed like the design's (``hold='linear'``).
 
 For each: the *predicted* bound (exact sensitivities of :func:`microgrip.integrate.simulate_record`
 on the noise-free record) and the *realised* one: the record simulated by
-:func:`microgrip.simulate.simulate` (fast engine, ``OpenLoop(Replay(...))`` for the design, the
-signal itself for the defaults), white noise added, and ``estimators.oe.fit_output_error(record)
-.crlb`` (at the fitted estimate and the maximum-likelihood noise level; ``nsub=3`` integrator
-steps per sample: at the designed records' ~90 dB SNR one step's error, ~1e-5 of the signal, is
-comparable to the noise). Also whether the limits held on the ``simulate`` output (``tau2``,
-``u_true``, the angles).
+:func:`microgrip.simulate.simulate` (fast engine, ``OpenLoop(Replay(...))`` for the design and the
+default at the same limits, the signal itself for the other defaults), white noise added, and
+``estimators.oe.fit_output_error(record).crlb`` (at the fitted estimate and the maximum-likelihood
+noise level; ``nsub=3`` integrator steps per sample: at the designed records' ~90 dB SNR one
+step's error, ~1e-5 of the signal, is comparable to the noise). Also whether the limits held on
+the ``simulate`` output (``tau2``, ``u_true``, the angles) for the designed, scaled and
+same-limits records.
 
 ``--grip N`` adds a smaller table under the safe grip (the dither added to tau2), for the first N
 tissues (those whose set-point the grip cannot hold within the limits are listed as such).
@@ -88,8 +94,11 @@ def open_loop_row(i, tissue, args, limits):
         row[f"pred_default_{n}"] = d.crlb_default[j]
         row[f"pred_scaled_{n}"] = d.crlb_default_scaled[j]
         row[f"pred_rms_{n}"] = d.crlb_default_rms[j]
+        row[f"pred_same_{n}"] = d.crlb_default_same_limits[j]
     row["rms_torque"], row["rms_scale"] = d.rms_torque, d.default_rms_scale
     row["rms_default_within_limits"] = d.achieved_default_rms["within_limits"]
+    row["same_scale"], row["same_offset"] = d.default_same_limits_scale, d.default_same_limits_offset
+    row["same_within_limits"] = d.achieved_default_same_limits["within_limits"]
     a = d.achieved
     row.update({"design_max_tau2": a["max_abs_tau2_Nm"], "design_min_u": a["min_u_m"], "design_max_u": a["max_u_m"],
                 "design_max_theta": a["max_abs_theta_rad"]})
@@ -98,7 +107,8 @@ def open_loop_row(i, tissue, args, limits):
                          offset=DEFAULT_INPUT.offset * d.default_scale)
         for tag, ctrl, hold, s in (("designed", OpenLoop(d.signal()), "linear", 1),
                                    ("default", OpenLoop(DEFAULT_INPUT), "cubic", 2),
-                                   ("scaled", OpenLoop(scaled), "cubic", 3)):
+                                   ("scaled", OpenLoop(scaled), "cubic", 3),
+                                   ("same", OpenLoop(d.default_same_limits_signal()), "linear", 4)):
             crlb, est, lim = realise(tissue, ctrl, d.sigma_theta, args.duration, args.rate, hold, 1000 * i + s)
             for j, n in enumerate(NAMES):
                 row[f"real_{tag}_{n}"] = crlb[j]
@@ -124,12 +134,15 @@ def grip_row(i, tissue, args, limits):
         row[f"pred_default_{n}"] = d.crlb_default[j]
         row[f"pred_scaled_{n}"] = d.crlb_default_scaled[j]
         row[f"pred_rms_{n}"] = d.crlb_default_rms[j]
+        row[f"pred_same_{n}"] = d.crlb_default_same_limits[j]
     row["rms_torque"], row["rms_scale"] = d.rms_torque, d.default_rms_scale
+    row["same_scale"] = d.default_same_limits_scale
     a = d.achieved
     row.update({"design_max_tau2": a["max_abs_tau2_Nm"], "design_min_u": a["min_u_m"], "design_max_u": a["max_u_m"]})
     if args.realised:
         g = replace(SafeGrip(), tau_max=limits.tau_max, u_min=limits.u_min)
-        for tag, exc, s in (("designed", d.signal(), 1), ("default", SAFE_GRIP_DEFAULT, 2)):
+        for tag, exc, s in (("designed", d.signal(), 1), ("default", SAFE_GRIP_DEFAULT, 2),
+                            ("same", d.default_same_limits_signal(), 3)):
             crlb, est, lim = realise(tissue, replace(g, excitation=exc), d.sigma_theta, args.duration, args.rate,
                                      "cubic", 1000 * i + 10 + s)
             for j, n in enumerate(NAMES):
@@ -152,8 +165,11 @@ def summarise(df: pd.DataFrame, limits: Limits, realised: bool, title: str) -> l
                                                                   if realised else ()):
         key, label = kind
         for ref, rname in (("default", "default multisine"), ("scaled", "default scaled to the limits"),
-                           ("rms", "default at the same RMS torque")):
+                           ("rms", "default at the same RMS torque"),
+                           ("same", "default at the same limits (offset re-chosen, contact kept)")):
             if key == "pred":
+                if f"pred_{ref}_c" not in df:
+                    continue
                 r = {n: df[f"pred_{n}"] / df[f"pred_{ref}_{n}"] for n in NAMES}
             else:
                 if f"real_{ref}_c" not in df:
@@ -174,7 +190,7 @@ def summarise(df: pd.DataFrame, limits: Limits, realised: bool, title: str) -> l
         out.append(f"linear approximation vs exact sensitivities (designed record): median |ratio - 1| "
                    f"{np.median(dev):.3g}, max {np.max(dev):.3g}")
     th = limits.angle_bound()
-    for tag in ("designed", "scaled") if realised else ():
+    for tag in ("designed", "scaled", "same") if realised else ():
         if f"sim_{tag}_max_tau2" not in df:
             continue
         t_ok = df[f"sim_{tag}_max_tau2"] <= limits.tau_max * (1 + 1e-12)
@@ -217,7 +233,8 @@ def main(argv=None) -> int:
             rows.append({"i": i, "c": tis.c, "k": tis.k, "status": str(exc)[:160]})
         r = rows[-1]
         msg = " ".join(f"{n} {r.get(f'pred_{n}', math.nan) / r.get(f'pred_default_{n}', math.nan):.3g}" for n in NAMES)
-        print(f"[{i + 1}/{len(ts)}] c={tis.c:.3g} k={tis.k:.3g}: predicted ratio {msg} "
+        same = " ".join(f"{n} {r.get(f'pred_{n}', math.nan) / r.get(f'pred_same_{n}', math.nan):.3g}" for n in NAMES)
+        print(f"[{i + 1}/{len(ts)}] c={tis.c:.3g} k={tis.k:.3g}: predicted ratio {msg} (at the same limits {same}) "
               f"({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
         pd.DataFrame(rows).to_csv(args.out, index=False)
     df = pd.DataFrame(rows)
@@ -233,15 +250,17 @@ def main(argv=None) -> int:
         gdf = pd.DataFrame(grows)
         ok = gdf[gdf["status"] == "ok"]
         lines += summarise(ok, limits, args.realised, f"safe grip ({len(ok)} of {len(gdf)} grips reachable)")
-        cols = [c for c in ("c", "k", "tones", "pred_c", "pred_default_c", "pred_k", "pred_default_k",
-                            "real_designed_c", "real_default_c", "real_designed_k", "real_default_k", "status")
+        cols = [c for c in ("c", "k", "tones", "pred_c", "pred_default_c", "pred_same_c", "pred_k", "pred_default_k",
+                            "pred_same_k", "real_designed_c", "real_default_c", "real_same_c", "real_designed_k",
+                            "real_default_k", "real_same_k", "status")
                 if c in gdf]
         with pd.option_context("display.width", 250, "display.max_colwidth", 60,
                                "display.float_format", "{:.3g}".format):
             lines.append(gdf[cols].to_string(index=False))
     cols = [c for c in ("c", "k", "tones", "offset", "pred_c", "pred_default_c", "pred_scaled_c", "pred_rms_c",
-                        "real_designed_c", "real_default_c", "pred_k", "pred_default_k", "pred_scaled_k", "pred_rms_k",
-                        "real_designed_k", "real_default_k", "sim_designed_min_u", "sim_designed_max_tau2") if c in df]
+                        "pred_same_c", "real_designed_c", "real_default_c", "real_same_c", "pred_k", "pred_default_k",
+                        "pred_scaled_k", "pred_rms_k", "pred_same_k", "real_designed_k", "real_default_k",
+                        "real_same_k", "sim_designed_min_u", "sim_designed_max_tau2") if c in df]
     with pd.option_context("display.width", 300, "display.max_columns", 30, "display.float_format", "{:.3g}".format):
         print(df[cols].to_string(index=False))
     print("\n".join(lines))
