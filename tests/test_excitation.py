@@ -208,6 +208,62 @@ def test_design_beats_the_default_and_writes_the_documented_waveform(design_case
     assert js["design"]["frequencies_hz"] is not None and set(js["predicted_crlb"]) == {"c", "k"}
 
 
+def test_default_at_the_same_limits_keeps_every_limit_from_a_feasible_offset(design_case1):
+    """The fair yardstick: the default's tones and a re-chosen offset within every limit the design
+    keeps, contact included, on its own simulated response and on the other engine's."""
+    d = design_case1
+    lim, g = d.limits, GripperParams()
+    a = d.achieved_default_same_limits
+    assert a["within_limits"] and a["max_u_m"] <= 0.0
+    assert np.all(np.isfinite(d.crlb_default_same_limits)) and np.all(d.crlb_default_same_limits > 0)
+    # a closing offset inside the design's search range (2-95 % of what the static limits allow)
+    top = ex._static_limit(CASE1, g, lim)
+    assert -0.95 * top * (1 + 1e-9) <= d.default_same_limits_offset <= -0.02 * top * (1 - 1e-9)
+    ex._check_offset(CASE1, g, lim, d.default_same_limits_offset)  # raises if the offset alone broke a limit
+    # the tones scaled up, and the record built from the sidecar's numbers is the one replayed
+    assert d.default_same_limits_scale > 1
+    sig = d.default_same_limits_signal()
+    w = ex._fade(d.t, d.ramp)
+    tones = ex._fade(d.t - d.dither_start, d.ramp) * (d.t >= d.dither_start) * (ex.DEFAULT_INPUT(d.t)
+                                                                                 - ex.DEFAULT_INPUT.offset)
+    np.testing.assert_allclose(sig(d.t), w * d.default_same_limits_offset + d.default_same_limits_scale * tones,
+                               rtol=0, atol=1e-9 * lim.tau_max)
+    df = simulate(CASE1, OpenLoop(sig), duration=d.duration, rate=RATE)
+    assert df["tau2"].abs().max() <= lim.tau_max
+    assert df["u_true"].min() >= lim.u_min
+    assert df["u_true"].max() <= 1e-12 * abs(lim.u_min)  # contact kept
+    assert df[["theta2_true", "theta4_true"]].abs().to_numpy().max() <= lim.angle_bound()
+    # the largest scale: some channel within 2 % of its range
+    room = [1 - df["tau2"].abs().max() / lim.tau_max, 1 - df["u_true"].min() / lim.u_min,
+            1 - df[["theta2_true", "theta4_true"]].abs().to_numpy().max() / lim.angle_bound()]
+    assert min(room) < 0.02
+    js = d.to_dict()
+    assert set(js["default_same_limits_crlb"]) == {"c", "k"} and js["achieved_default_same_limits"]["within_limits"]
+    assert js["default_same_limits_offset_Nm"] == d.default_same_limits_offset
+
+
+def test_default_at_the_same_limits_uses_the_compression_range_for_k():
+    """On a viscous sample k's information is static: the yardstick's offset goes to the compression
+    bound, so its k bound is far below the default's as it is (offset -1e-10 N m)."""
+    t = ex._times(0.4, RATE)
+    sigma = ex.default_sigma(VISCOUS, 0.4, RATE)
+    lim = ex.Limits()
+    crlb, s, off, Y = ex.default_bounds_same_limits(VISCOUS, 0.4, RATE, lim, sigma, start=0.1, ramp=0.04, offsets=4)
+    assert ex._achieved(Y, lim, GripperParams())["within_limits"]
+    assert Y[:, 1].min() < 0.95 * lim.u_min  # within 5 % of the compression bound
+    as_is = ex.record_information(np.column_stack([ex.DEFAULT_INPUT(t), 0 * t]), RATE, VISCOUS, sigma)["crlb"]
+    assert crlb[1] < 0.1 * as_is[1]
+    assert s > 0 and -lim.tau_max < off < 0
+
+
+def test_default_at_the_same_limits_keeps_hunt_crossley_contact():
+    tis = tissue_model("hunt-crossley", k=8.0, b=3e5, n=1.5)
+    lim = ex.Limits(keep_contact=False)
+    crlb, s, off, Y = ex.default_bounds_same_limits(tis, 0.3, RATE, lim, ex.default_sigma(tis, 0.3, RATE),
+                                                    start=0.06, ramp=0.03, offsets=3)
+    assert Y[:, 1].max() <= 0.0 and off < 0 and np.all(np.isfinite(crlb))
+
+
 @pytest.mark.parametrize("name,params", [("zener", dict(k_e=1e-3, k_m=2e-3, c_m=1e-4)),
                                          ("hunt-crossley", dict(k=8.0, b=3e5, n=1.5))])
 def test_other_models_design_within_limits(name, params):
@@ -215,6 +271,7 @@ def test_other_models_design_within_limits(name, params):
     d = ex.design_excitation(tis, duration=0.3, rate=RATE)
     assert d.achieved["within_limits"] and d.achieved["max_u_m"] <= 0.0
     assert np.all(np.isfinite(d.crlb)) and np.all(d.crlb < d.crlb_default)
+    assert d.achieved_default_same_limits["within_limits"] and d.achieved_default_same_limits["max_u_m"] <= 0.0
 
 
 def test_safe_grip_dither_respects_the_limits(tmp_path):
@@ -242,10 +299,12 @@ def test_cli_writes_torque_sidecar_and_prints_the_bounds(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "predicted 1-sigma bound: c " in text and "(default multisine " in text and ", k " in text
     assert "to the same RMS torque" in text and "outside the limits" in text
+    assert "against the default multisine at the same limits (its tones scaled x" in text and "contact kept" in text
     df = pd.read_csv(out)
     assert list(df.columns) == ["t", "tau2", "tau4"] and len(df) == 3001
     side = json.loads((tmp_path / "torque.json").read_text())
     assert side["limits"]["u_min_m"] == -25e-6 and side["predicted_crlb"]["c"] > 0
+    assert side["achieved_default_same_limits"]["min_u_m"] >= -25e-6 and side["default_same_limits_crlb"]["k"] > 0
     # replayable by the simulator as it is
     sim = tmp_path / "sim.csv"
     assert main(["simulate", "--torque", str(out), "--c", "8.4e-6", "--k", "2.5e-3", "--duration", "0.3",
