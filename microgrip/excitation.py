@@ -51,9 +51,11 @@ contact (:func:`default_bounds`: it then pulls the sample in tension), scaled to
 record's RMS torque (:func:`default_bounds_rms`; its response then exceeds the limits), and at
 the same limits (:func:`default_bounds_same_limits`): its tones faded in like the design's dither
 and scaled, its static offset re-chosen on the same criterion, so that its simulated response
-keeps every limit the design keeps, contact included. The last is the fair comparison; it sits at
-the compression bound, where k's static information is largest, so on viscous samples its k bound
-is close to (or below) the design's.
+keeps every limit the design keeps, contact included. The last is the fair comparison. Its small
+tones leave its offset room to compress the sample deeper than the design's (whose tone swings u
+over the whole range), and k's static information grows with the static compression: on heavily
+damped samples, whose damping washes out the jaw resonance that carries k's dynamic information,
+its k bound is close to or below the design's (``benchmarks/bench_excitation.py``).
 """
 
 from __future__ import annotations
@@ -1025,7 +1027,8 @@ def default_bounds_same_limits(tissue: TissueModel, duration: float, rate: float
     Raises
     ------
     SettingError
-        No offset on the grid leaves the tones any room within the limits.
+        No offset on the grid satisfies the limits (the message says which), or the safe grip's
+        set-point alone breaks them.
     """
     g = gripper or GripperParams()
     criterion = choice("default_bounds_same_limits: criterion", criterion, CRITERIA)
