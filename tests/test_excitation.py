@@ -6,6 +6,7 @@ multisine are in ``benchmarks/bench_excitation.py``.
 """
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -13,7 +14,7 @@ import pytest
 
 from microgrip import excitation as ex
 from microgrip.cli import main
-from microgrip.controller import OpenLoop
+from microgrip.controller import OpenLoop, SafeGrip
 from microgrip.dynamics import gripper_system
 from microgrip.errors import SettingError
 from microgrip.params import GripperParams, Tissue
@@ -284,6 +285,12 @@ def test_safe_grip_dither_respects_the_limits(tmp_path):
     d.table().to_csv(path, index=False)
     sig = ex.load_dither(path)
     np.testing.assert_allclose(sig(d.t), d.tau2, atol=1e-25)
+    # the default dither at the same limits: faded in after the set-point ramp, scaled, contact kept
+    grip = replace(SafeGrip(), tau_max=d.limits.tau_max, u_min=d.limits.u_min)
+    crlb, s, off, Y = ex.default_bounds_same_limits(tis, 0.3, RATE, d.limits, d.sigma_theta, grip=grip,
+                                                    start=d.dither_start, ramp=d.ramp)
+    a = ex._achieved(Y, d.limits, GripperParams())
+    assert a["within_limits"] and a["max_u_m"] <= 0.0 and off == 0.0 and s > 0 and np.all(np.isfinite(crlb))
 
 
 def test_safe_grip_that_cannot_hold_its_set_point_is_refused():
