@@ -166,7 +166,7 @@ def summarise(df: pd.DataFrame, limits: Limits, realised: bool, title: str) -> l
         key, label = kind
         for ref, rname in (("default", "default multisine"), ("scaled", "default scaled to the limits"),
                            ("rms", "default at the same RMS torque"),
-                           ("same", "default at the same limits (offset re-chosen, contact "
+                           ("same", "default at the same limits (contact "
                                     + ("kept)" if limits.keep_contact else "not required)"))):
             if key == "pred":
                 if f"pred_{ref}_c" not in df:
