@@ -28,10 +28,11 @@ _jit = cached_jit()
 #: kp / ki (s), reference rise (s), dither rise (s), start fraction, confidence threshold,
 #: forgetting factor, ki floor, ki cap (N m/(rad s)), sigmas of the bound, residual-variance time (s),
 #: warm-up (s) before the first estimate is used, covariance inflation (residual correlation), relative
-#: floor of the box's half-width
+#: floor of the box's half-width; a creeping sample's settle time (s) and compression-loop time (s),
+#: the longest creep lag of the th4 loop (s)
 (AP_F, AP_BUDGET, AP_DSHARE, AP_UGRIP, AP_WC, AP_KPR, AP_RISE, AP_DRISE, AP_START, AP_CONF, AP_LAM, AP_KIMIN,
- AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR) = range(18)
-N_AP = 18
+ AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR, AP_SETTLE, AP_UTIME, AP_LAGMAX) = range(21)
+N_AP = 21
 #: the per-sample outputs of the loop (columns of ``a_out``)
 (A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI) = range(11)
 N_A = 11
@@ -70,18 +71,19 @@ def _open_loop(w, k, c, gp, s):
 
 
 @_jit
-def force_gain(w, k, c, kp, ki, wf, h, gp, s):
-    """|F / tau2| at w (rad/s) with the PI on the low-passed th4 closing the loop (its hold a
-    half-sample delay): the force per unit dither torque (see :class:`microgrip.adaptive.AdaptiveGrip`)."""
+def force_gain(w, k, c, kp, ki, tl, wf, h, gp, s):
+    """|F / tau2| at w (rad/s) with the PI (after its creep lag 1 / (1 + s tl), tl in s; 0: none) on
+    the low-passed th4 closing the loop (its hold a half-sample delay): the force per unit dither
+    torque (see :class:`microgrip.adaptive.AdaptiveGrip`)."""
     hf, g4 = _open_loop(w, k, c, gp, s)
     jw = 1j * w
     lf = wf * wf / ((jw + wf) * (jw + wf))
-    ctrl = (kp + ki / jw) * lf * np.exp(-0.5 * jw * h)
+    ctrl = (kp + ki / jw) / (1.0 + jw * tl) * lf * np.exp(-0.5 * jw * h)
     return abs(hf / (1.0 + ctrl * g4))
 
 
 @_jit
-def dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, wf, h, gp, s):
+def dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, tl, wf, h, gp, s):
     """Largest sum over the tones of amp_i |F / tau2|(w_i) at the corners of the (k, c) box, N."""
     worst = 0.0
     for a in range(2):
@@ -90,7 +92,7 @@ def dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, wf, h, gp, s):
             cc = c_lo if b == 0 else c_hi
             tot = 0.0
             for i in range(amp.shape[0]):
-                tot += abs(amp[i]) * force_gain(2.0 * math.pi * freq[i], kk, cc, kp, ki, wf, h, gp, s)
+                tot += abs(amp[i]) * force_gain(2.0 * math.pi * freq[i], kk, cc, kp, ki, tl, wf, h, gp, s)
             worst = max(worst, tot)
     return worst
 
@@ -147,6 +149,12 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     have = False
     fref, gain = 0.0, 0.0
     tau_prev = 0.0
+    e_l = 0.0  # the creep lag's state (rad)
+    u_f = 0.0  # low-passed measured compression, m (> 0 compressed)
+    a_u = -math.expm1(-h / (0.25 * ap[AP_UTIME]))
+    settle_n = int(round(ap[AP_SETTLE] / h))
+    n_push = 0  # samples pushed at the cap with a trusted estimate
+    u_star = 0.0  # the compression held after the push, m
     ki_rigid = ap[AP_WC] / plant_gain_rigid(ap[AP_WC], gp, s)
     for k in range(n):
         while it + 1 < n_t and t_switch[it + 1] <= t[k]:
@@ -160,6 +168,8 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
             hist[i, 1] = hist[i + 1, 1]
         hist[4, 0] = th2m
         hist[4, 1] = th4m
+        u_m, _, _ = deformation_gp_core(th2m, th4m, gp)
+        u_f += a_u * (-u_m - u_f)  # the measured compression (> 0), low-passed
         if k >= 4:
             for j in range(2):
                 d4 = hist[4, j] - 4.0 * hist[3, j] + 6.0 * hist[2, j] - 4.0 * hist[1, j] + hist[0, j]
@@ -177,10 +187,16 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         else:
             k_hi, c_hi, k_lo, c_lo = RIGID, RIGID, 0.0, 0.0
             converged = False
+        # creep lag: the plant's zero -k / c cancelled from below by a controller pole at the box's
+        # shortest relaxation time (a lag never longer than any c / k in the box adds phase lead only)
+        tl = min(c_lo / k_hi, ap[AP_LAGMAX]) if (have and k_hi > 0.0) else 0.0
+        if tl < h:
+            tl = 0.0
+        mag = math.hypot(1.0, ap[AP_WC] * tl)  # |1 + j wc tl|: what the lag takes off |L(j wc)|
         g_wc = plant_gain_at(ap[AP_WC], k_hi, c_hi, gp, s)
-        ki = min(max(ap[AP_WC] / g_wc, max(ap[AP_KIMIN], ki_rigid)), ap[AP_KIMAX])
+        ki = min(max(ap[AP_WC] * mag / g_wc, max(ap[AP_KIMIN], ki_rigid * mag)), ap[AP_KIMAX])
         kp = ap[AP_KPR] * ki
-        d_unit = dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, wf, h, gp, s)
+        d_unit = dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, tl, wf, h, gp, s)
         g_target = 1.0 if d_unit <= 0.0 else min(1.0, ap[AP_DSHARE] * budget / d_unit)
         gain = min(g_target, gain + h / ap[AP_DRISE])
         target = budget - gain * d_unit
@@ -189,11 +205,26 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         elif ap[AP_UGRIP] > 0.0:
             target = min(target, w1 * ap[AP_UGRIP])
         target = max(target, 0.0)
+        if ap[AP_SETTLE] > 0.0:
+            # push at the cap for the settle time once the estimate is trusted, then hold the
+            # compression u* reached (a Kelvin-Voigt sample under a force <= cap reaches no more within
+            # that time) by a compression loop: force k_hat u* (at most the cap) plus
+            # (c_hat / AP_UTIME) (u* - u). Its equilibrium is steady (F = k u) whatever the estimate's
+            # error, the force never exceeds the cap, and on a fast sample (u* = cap / k) it is the cap
+            if converged and n_push < settle_n:
+                n_push += 1
+                if n_push == settle_n:
+                    u_star = max(u_f, 0.0)
+            if n_push >= settle_n:
+                hold = min(w1 * u_star, target) if w1 > 0.0 else target
+                target = min(max(hold + max(w0, 0.0) / ap[AP_UTIME] * (u_star - u_f), 0.0), target)
         fref = min(target, fref + budget * h / ap[AP_RISE])
         th4_ref = -s4_n * fref / gp[GP_K4]
         cp[CP_KP] = kp
         cp[CP_KI] = ki
-        tau, z1, f1, fd1, _, raw = discrete_safe_grip(z, f, fd, th2m, th4m, th4_ref, gain * exc[k], cp, gp, fz, h)
+        # the creep lag on the loop's error (th4_ref - th4f): passed to the law as its reference
+        e_l = e_l + (1.0 if tl == 0.0 else -math.expm1(-h / tl)) * (th4_ref - f - e_l)
+        tau, z1, f1, fd1, _, raw = discrete_safe_grip(z, f, fd, th2m, th4m, f + e_l, gain * exc[k], cp, gp, fz, h)
         c_out[k, 0] = z
         c_out[k, 1] = f
         c_out[k, 2] = fd

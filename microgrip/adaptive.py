@@ -104,6 +104,18 @@ class AdaptiveGrip:
     box_floor : float
         The box's half-width is at least this fraction of the estimate (what the linearised
         bias compensation leaves). Default 0.1.
+    settle_time : float
+        Once the estimate is trusted the static force is pushed to its cap for this long, s (>= 0),
+        then the compression reached is held (a compression loop): a creeping sample (Kelvin-Voigt
+        relaxation time T = c / k of a second or more) under the cap reaches no more than
+        cap / k (1 - exp(-settle_time / T)) within that time, and holds it steady at once. 0: no
+        compression loop (the static force stays at the cap; a creeping sample then creeps for
+        several T). Default 1 s.
+    compression_time : float
+        Time constant of the compression loop, s (> 0): its gain is c_hat / compression_time.
+        Default 0.15 s.
+    lag_max : float
+        Longest creep lag of the th4 loop, s (> 0). Default 10 s.
     estimator : str
         The online estimator: ``'rls'`` (least squares of paper eqs 7-8 on both joints, rates and
         accelerations from the regressions' Savitzky-Golay differentiator applied causally, M
@@ -161,6 +173,9 @@ class AdaptiveGrip:
     warmup: float = 0.02
     inflation: float = 2.0
     box_floor: float = 0.1
+    settle_time: float = 1.0
+    compression_time: float = 0.15
+    lag_max: float = 10.0
     estimator: str = "rls"
     dt: float | None = None
     tracking_time: float = 0.01
@@ -176,12 +191,14 @@ class AdaptiveGrip:
         number(f"{o}.dither_share", self.dither_share, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         for name, unit in (("u_grip", "m"), ("crossover", "rad/s"), ("ki_max", "N m/(rad s)"),
                            ("ref_rise", "s"), ("dither_rise", "s"), ("n_sigma", ""), ("confidence", ""),
-                           ("residual_time", "s"), ("warmup", "s"), ("inflation", ""), ("tracking_time", "s"),
+                           ("residual_time", "s"), ("warmup", "s"),
+                           ("compression_time", "s"), ("lag_max", "s"), ("inflation", ""), ("tracking_time", "s"),
                            ("tau_max", "N m"), ("guard_gain", "N m/m"), ("filter_frequency", "rad/s")):
             number(f"{o}.{name}", getattr(self, name), positive=True, unit=unit)
         number(f"{o}.kp_ratio", self.kp_ratio, nonneg=True, unit="s")
         number(f"{o}.start_fraction", self.start_fraction, lo=0.0, hi=1.0, lo_open=True)
         number(f"{o}.box_floor", self.box_floor, nonneg=True)
+        number(f"{o}.settle_time", self.settle_time, nonneg=True, unit="s")
         number(f"{o}.lam", self.lam, lo=0.0, hi=1.0, lo_open=True)
         number(f"{o}.u_min", self.u_min, hi=0.0, hi_open=True, unit="m")
         if self.u_grip >= -self.u_min:
@@ -209,7 +226,7 @@ class AdaptiveGrip:
         return np.array([self.force_max, 1.0 - self.margin, self.dither_share, self.u_grip, self.crossover,
                          self.kp_ratio, self.ref_rise, self.dither_rise, self.start_fraction, self.confidence,
                          self.lam, 0.0, self.ki_max, self.n_sigma, self.residual_time, self.warmup,
-                         self.inflation, self.box_floor])
+                         self.inflation, self.box_floor, self.settle_time, self.compression_time, self.lag_max])
 
     def check_dt(self, dt: float) -> float:
         """The sample time the loop runs at, ``dt`` = 1 / rate (s), if it fits these settings."""

@@ -139,15 +139,19 @@ def test_the_online_sigma_covers_a_creeping_sample(sigma2):
 CREEPING = Tissue(c=4e-4, k=1.2e-4)  # relaxation time c / k = 3.3 s: a Kelvin-Voigt sample that creeps
 
 
-@pytest.mark.xfail(strict=True, reason="issue 10 item 2: on a viscous sample the th4 PI (gains scheduled at the "
-                   "box's upper corner at the crossover) has a loop gain of ~1 from 1/T to its crossover, so th4 "
-                   "holds only part of the reference and the grip is 'not settled' at 3 s; no estimate-aware law "
-                   "for creeping samples yet")
 def test_a_creeping_sample_is_held_steady_within_3_s():
     # physics: with |force| <= B a Kelvin-Voigt sample reaches compression u no sooner than
     # T ln(1 / (1 - k |u| / B)) and then holds k u at once: a static reference small against B is
-    # reachable in a fraction of T = c / k, so a steady grip within 3 s is possible at T = 3.3 s
+    # reachable in a fraction of T = c / k, so a steady grip within 3 s is possible at T = 3.3 s.
+    # The grip pushes at its cap for settle_time, then holds the compression reached (compression loop)
     df = _run(CREEPING, AdaptiveGrip(force_max=F), duration=3.0)
     assert float(np.abs(df["force_true"]).max()) <= 1.05 * F
     grip = df.attrs["grip"]
     assert grip["reached"], grip["reason"]
+    last = df[df["t"] >= 2.0]
+    force, u = -float(last["force_true"].mean()), -float(last["u_true"].mean())
+    # steady: the sample no longer creeps, its force is its spring's (c du/dt ~ 0) ...
+    assert abs(force - CREEPING.k * u) <= 0.05 * force, (force, CREEPING.k * u)
+    assert float(np.ptp(last["u_true"])) <= 0.05 * u
+    # ... and it is a grip: no more than the cap brings in ~1 s, a tenth of F at least
+    assert 0.1 * F <= force <= F
