@@ -34,8 +34,8 @@ _jit = cached_jit()
  AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR, AP_SETTLE, AP_UTIME, AP_LAGMAX) = range(21)
 N_AP = 21
 #: the per-sample outputs of the loop (columns of ``a_out``)
-(A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI) = range(11)
-N_A = 11
+(A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI, A_LAG) = range(12)
+N_A = 12
 #: a stiffness (N/m) or damping (N s/m) this large is rigid for the jaws: an unknown sample's bound
 RIGID = 1e3
 #: prior sigmas of c (N s/m) and k (N/m) around 0: far above any sample this gripper can hold
@@ -52,6 +52,10 @@ KEEP = 0.05
 #: not determined and its sigma is infinite. The law's box keeps the least-squares sigma (with
 #: ``box_floor``): budgeting this one made the grip too gentle to settle (see the README).
 COMP_REL = 0.05
+#: the most net phase (rad) the creep lag and the plant's lead/lag may take at the crossover
+CREEP_PHASE = math.radians(30.0)
+#: the creep lag tl rises at most at 1 + tl / LAG_RISE (s/s)
+LAG_RISE = 0.2
 
 
 @_jit
@@ -150,12 +154,13 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     fref, gain = 0.0, 0.0
     tau_prev = 0.0
     e_l = 0.0  # the creep lag's state (rad)
+    tl = 0.0  # the creep lag (s)
     u_f = 0.0  # low-passed measured compression, m (> 0 compressed)
     a_u = -math.expm1(-h / (0.25 * ap[AP_UTIME]))
     settle_n = int(round(ap[AP_SETTLE] / h))
     n_push = 0  # samples pushed at the cap with a trusted estimate
     u_star = 0.0  # the compression held after the push, m
-    ki_rigid = ap[AP_WC] / plant_gain_rigid(ap[AP_WC], gp, s)
+    f_ff, g_u = 0.0, 0.0  # the compression loop's force (N) and gain (N/m), frozen at the push's end
     for k in range(n):
         while it + 1 < n_t and t_switch[it + 1] <= t[k]:
             it += 1
@@ -187,15 +192,11 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         else:
             k_hi, c_hi, k_lo, c_lo = RIGID, RIGID, 0.0, 0.0
             converged = False
-        # creep lag: the plant's zero -k / c cancelled from below by a controller pole at the box's
-        # shortest relaxation time (a lag never longer than any c / k in the box adds phase lead only)
-        tl = min(c_lo / k_hi, ap[AP_LAGMAX]) if (have and k_hi > 0.0) else 0.0
-        if tl < h:
-            tl = 0.0
-        mag = math.hypot(1.0, ap[AP_WC] * tl)  # |1 + j wc tl|: what the lag takes off |L(j wc)|
-        g_wc = plant_gain_at(ap[AP_WC], k_hi, c_hi, gp, s)
-        ki = min(max(ap[AP_WC] * mag / g_wc, max(ap[AP_KIMIN], ki_rigid * mag)), ap[AP_KIMAX])
-        kp = ap[AP_KPR] * ki
+        # the creep lag: only with a trusted estimate; it rises at most at 1 s/s + tl / LAG_RISE (the
+        # gains follow it: a schedule slower than the loop), it falls at once
+        tl_box = creep_lag(k_lo, k_hi, c_lo, c_hi, ap[AP_WC], ap[AP_LAGMAX], gp, s) if converged else 0.0
+        tl = min(tl_box, tl + h * (1.0 + tl / LAG_RISE))
+        ki, kp = schedule_gains(k_lo, k_hi, c_lo, c_hi, tl, ap, gp, s)
         d_unit = dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, tl, wf, h, gp, s)
         g_target = 1.0 if d_unit <= 0.0 else min(1.0, ap[AP_DSHARE] * budget / d_unit)
         gain = min(g_target, gain + h / ap[AP_DRISE])
@@ -208,22 +209,24 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         if ap[AP_SETTLE] > 0.0:
             # push at the cap for the settle time once the estimate is trusted, then hold the
             # compression u* reached (a Kelvin-Voigt sample under a force <= cap reaches no more within
-            # that time) by a compression loop: force k_hat u* (at most the cap) plus
-            # (c_hat / AP_UTIME) (u* - u). Its equilibrium is steady (F = k u) whatever the estimate's
-            # error, the force never exceeds the cap, and on a fast sample (u* = cap / k) it is the cap
+            # that time) by a compression loop, frozen at that moment: force f_ff = k_hat u* (at most
+            # the cap) plus g_u (u* - u), g_u = c_hat / AP_UTIME. Its equilibrium
+            # u* + (f_ff - k u*) / (k + g_u) is steady (F = k u) whatever the estimate's error or its
+            # later drift, the force never exceeds the cap, and on a fast sample it stays at the cap
             if converged and n_push < settle_n:
                 n_push += 1
                 if n_push == settle_n:
                     u_star = max(u_f, 0.0)
+                    f_ff = min(w1 * u_star, target) if w1 > 0.0 else target
+                    g_u = max(w0, 0.0) / ap[AP_UTIME]
             if n_push >= settle_n:
-                hold = min(w1 * u_star, target) if w1 > 0.0 else target
-                target = min(max(hold + max(w0, 0.0) / ap[AP_UTIME] * (u_star - u_f), 0.0), target)
+                target = min(max(f_ff + g_u * (u_star - u_f), 0.0), target)
         fref = min(target, fref + budget * h / ap[AP_RISE])
         th4_ref = -s4_n * fref / gp[GP_K4]
         cp[CP_KP] = kp
         cp[CP_KI] = ki
         # the creep lag on the loop's error (th4_ref - th4f): passed to the law as its reference
-        e_l = e_l + (1.0 if tl == 0.0 else -math.expm1(-h / tl)) * (th4_ref - f - e_l)
+        e_l = e_l + (1.0 if tl < h else -math.expm1(-h / tl)) * (th4_ref - f - e_l)
         tau, z1, f1, fd1, _, raw = discrete_safe_grip(z, f, fd, th2m, th4m, f + e_l, gain * exc[k], cp, gp, fz, h)
         c_out[k, 0] = z
         c_out[k, 1] = f
@@ -243,6 +246,7 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         a_out[k, A_CSTD] = (math.inf if floored else math.hypot(math.sqrt(p00), COMP_REL * e0)) if have else math.nan
         a_out[k, A_KSTD] = (math.inf if floored else math.hypot(math.sqrt(p11), COMP_REL * e1)) if have else math.nan
         a_out[k, A_KI] = ki
+        a_out[k, A_LAG] = tl
         a_out[k, A_FHAT] = math.nan
         # --- the estimator: this sample into the ring, the row M samples back ----------------------
         taubar = tau if k == 0 else 0.5 * (tau_prev + tau)  # what a low-pass sees of the held torque
@@ -333,6 +337,42 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
             return st, k
         z, f, fd = z1, f1, fd1
     return 0, -1
+
+
+@_jit
+def schedule_gains(k_lo, k_hi, c_lo, c_hi, tl, ap, gp, s):
+    """(ki, kp) of the th4 loop for the box and the creep lag tl (s): |L(j wc)| = 1 at the corner of
+    the largest plant gain (the viscous corners: where wc c > k a stiffer sample has the lower
+    gain), the lag's |1 + j wc tl| included."""
+    wc = ap[AP_WC]
+    mag = math.hypot(1.0, wc * tl)  # |1 + j wc tl|: what the lag takes off |L(j wc)|
+    g_wc = max(plant_gain_at(wc, k_hi, c_hi, gp, s), plant_gain_at(wc, k_lo, c_hi, gp, s),
+               plant_gain_at(wc, k_hi, c_lo, gp, s), plant_gain_at(wc, k_lo, c_lo, gp, s))
+    ki_rigid = wc / plant_gain_rigid(wc, gp, s)
+    ki = min(max(wc * mag / g_wc, max(ap[AP_KIMIN], ki_rigid * mag)), ap[AP_KIMAX])
+    return ki, ap[AP_KPR] * ki
+
+
+@_jit
+def creep_lag(k_lo, k_hi, c_lo, c_hi, wc, lag_max, gp, s):
+    """The th4 loop's creep lag tl (s): a controller pole 1 / (1 + s tl) that cancels, from below,
+    the plant's zero at -k / c (tau2 -> th4 ~ G0 (1 + s T) / (1 + s tau_p), T = c / k, tau_p = c q /
+    (1 + k q), q = s^2 (1 / k2 + 1 / k4)), so that the loop is an integrator's scheduled on the DC
+    gain instead of |L| ~ 1 from 1 / T to the crossover (where th4 approaches its reference with
+    time constant ~T). At most the box's shortest T (a lag shorter than the plant's lead time
+    leaves phase lead, no slow doublet of the wrong sign), at most ``lag_max``, and short enough
+    that the plant's pole at the box's longest tau_p leaves a net phase of at least -CREEP_PHASE
+    at the crossover wc at every corner (a stiff viscous sample puts tau_p near 1 / wc)."""
+    if k_hi <= 0.0 or c_lo <= 0.0:
+        return 0.0
+    q = s * s * (1.0 / gp[GP_K2] + 1.0 / gp[GP_K4])
+    t_lo = c_lo / k_hi
+    tp_hi = c_hi * q / (1.0 + k_lo * q)
+    room = math.atan(wc * t_lo) - math.atan(wc * tp_hi) + CREEP_PHASE
+    if room <= 0.0:
+        return 0.0
+    tl = math.tan(min(room, 0.5 * math.pi - 1e-6)) / wc
+    return min(tl, t_lo, lag_max)
 
 
 @_jit

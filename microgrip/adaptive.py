@@ -44,9 +44,9 @@ ESTIMATORS = ("rls",)
 #: compensation's own uncertainty and is inf where the compensation is at its floor, i.e. where the
 #: angle noise is ~all of the damping regressor's energy), the estimate's force at the row's
 #: time (N; the regression lags the smoothing window's half, Differentiator().margin samples) and the
-#: scheduled integral gain (N m/(rad s)).
+#: scheduled integral gain (N m/(rad s)) and the th4 loop's creep lag (s; 0: none).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",
-                    "k_std", "force_hat", "ki")
+                    "k_std", "force_hat", "ki", "creep_lag")
 
 
 def _default_dither() -> Signal:

@@ -126,10 +126,12 @@ def test_the_online_sigma_covers_a_creeping_sample(sigma2):
     # a creeping sample (c/k = 5.4 s) with much noise on theta2: the damping regressor's energy is
     # 94.5 % (3e-6 rad) and 98.4 % (1.3e-5 rad) noise. The least-squares sigma put c 6.6 and 214
     # sigmas off; with the compensation's own uncertainty the error is within 3 sigma, and at the
-    # compensation's floor neither c nor k is claimed at all
+    # compensation's floor neither c nor k is claimed at all. The static force at the cap
+    # (settle_time=0): the default push-and-hold grip holds this sample at ~0.2 F, where even 3e-6 rad
+    # leaves the damping regressor at the floor (c_std inf, nothing claimed)
     tis = Tissue(c=9.656e-4, k=1.7735e-4)
     noise = Noise(theta2=ChannelNoise(sigma=sigma2), theta4=ChannelNoise(sigma=3e-8), seed=1)
-    last = simulate(tis, AdaptiveGrip(force_max=F), duration=3.0, rate=10_000, noise=noise).iloc[-1]
+    last = simulate(tis, AdaptiveGrip(force_max=F, settle_time=0.0), duration=3.0, rate=10_000, noise=noise).iloc[-1]
     for p in ("c", "k"):
         err, sd = last[f"{p}_hat"] - getattr(tis, p), last[f"{p}_std"]
         assert sd == np.inf or abs(err) <= 3 * sd, (p, err, sd)
@@ -155,3 +157,65 @@ def test_a_creeping_sample_is_held_steady_within_3_s():
     assert float(np.ptp(last["u_true"])) <= 0.05 * u
     # ... and it is a grip: no more than the cap brings in ~1 s, a tenth of F at least
     assert 0.1 * F <= force <= F
+
+
+def _loop_gain(w, k, c, ki, kp, tl, ctrl, h=1e-4):
+    from microgrip import _adaptive_kernels as K
+    from microgrip.kinematics import deformation_gp_core
+    from microgrip.params import GripperParams
+
+    gp = GripperParams().as_array()
+    _, s2, s4 = deformation_gp_core(0.0, 0.0, gp)
+    _, g4 = K._open_loop(w, k, c, gp, 0.5 * (s2 + s4))
+    jw = 1j * w
+    wf = ctrl.filter_frequency
+    return (kp + ki / jw) / (1.0 + jw * tl) * wf * wf / (jw + wf) ** 2 * np.exp(-0.5 * jw * h) * g4
+
+
+@pytest.mark.parametrize("k_hat", [1e-4, 1e-3, 1e-2])
+@pytest.mark.parametrize("t_hat", [0.01, 0.3, 3.0, 30.0])
+@pytest.mark.parametrize("rel", [0.1, 0.5])
+def test_the_creep_lag_keeps_the_th4_loop_safe_over_the_box(k_hat, t_hat, rel):
+    # the gains (creep lag included) for a box of half-width rel: at every corner one crossover, at
+    # most the design's wc, with a phase margin of at least 45 deg (the lag is at most the box's
+    # shortest c / k and backs off where the plant's pole c q / (1 + k q) nears 1 / wc)
+    from microgrip import _adaptive_kernels as K
+    from microgrip.kinematics import deformation_gp_core
+    from microgrip.params import GripperParams
+
+    ctrl = AdaptiveGrip(force_max=F)
+    gp = GripperParams().as_array()
+    _, s2, s4 = deformation_gp_core(0.0, 0.0, gp)
+    c_hat = k_hat * t_hat
+    box = (k_hat * (1 - rel), k_hat * (1 + rel), c_hat * (1 - rel), c_hat * (1 + rel))
+    ap, s = ctrl.as_array(), 0.5 * (s2 + s4)
+    tl = K.creep_lag(*box, ctrl.crossover, ctrl.lag_max, gp, s)
+    ki, kp = K.schedule_gains(*box, tl, ap, gp, s)
+    assert 0.0 <= tl <= box[2] / box[1]
+    w = np.logspace(-3, 4.5, 4000)
+    for k in box[:2]:
+        for c in box[2:]:
+            L = np.array([_loop_gain(x, k, c, ki, kp, tl, ctrl) for x in w])
+            cross = np.nonzero((np.abs(L[:-1]) >= 1.0) & (np.abs(L[1:]) < 1.0))[0]
+            assert len(cross) == 1 and w[cross[0]] <= 1.01 * ctrl.crossover, (k, c, w[cross])
+            assert 180.0 + np.degrees(np.angle(L[cross[0]])) >= 45.0, (k, c)
+
+
+def test_the_creep_lag_makes_a_creeping_loop_an_integrator():
+    # c / k = 3.3 s, box +-10 %: without the lag |L| ~ 1 from 1 / T to wc (th4 creeps to its
+    # reference with time constant ~T); with it |L(j w)| w is flat within a factor 2 from 0.1 / T to wc
+    from microgrip import _adaptive_kernels as K
+    from microgrip.kinematics import deformation_gp_core
+    from microgrip.params import GripperParams
+
+    ctrl = AdaptiveGrip(force_max=F)
+    gp = GripperParams().as_array()
+    _, s2, s4 = deformation_gp_core(0.0, 0.0, gp)
+    k, c = CREEPING.k, CREEPING.c
+    box, s = (0.9 * k, 1.1 * k, 0.9 * c, 1.1 * c), 0.5 * (s2 + s4)
+    tl = K.creep_lag(*box, ctrl.crossover, ctrl.lag_max, gp, s)
+    ki, kp = K.schedule_gains(*box, tl, ctrl.as_array(), gp, s)
+    w = np.logspace(np.log10(0.1 * k / c), np.log10(ctrl.crossover), 50)
+    lw = np.array([abs(_loop_gain(x, k, c, ki, kp, tl, ctrl)) * x for x in w])
+    assert lw.max() / lw.min() <= 2.0
+    assert 0.5 * ctrl.crossover <= lw[-1] <= ctrl.crossover
