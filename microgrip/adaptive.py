@@ -135,11 +135,19 @@ class AdaptiveGrip:
 
     1. **Confidence box.** k in [k_lo, k_hi] = k_hat -+ n_sigma sigma_k (clipped at 0 and at a
        rigid 1e3 N/m), c likewise. Before the first estimate the box is [0, rigid]: the worst case.
-    2. **Gains.** ki = crossover / |G(j crossover)| at (k_hi, c_hi), G = th4 / tau2 of the
-       linearised gripper; kp = kp_ratio ki. |G| grows with the sample's impedance, so the upper
-       corner gives the lowest gain: the true crossover is at most ``crossover`` (phase margin
-       ~80 deg with the 300 rad/s low-pass, gain margin ~30), and rises to it on a soft sample as
-       the box shrinks. Without an estimate this is the rigid sample's gain.
+    2. **Gains.** ki = crossover |1 + j crossover tl| / |G(j crossover)| at the box's corner of the
+       largest |G|, G = th4 / tau2 of the linearised gripper; kp = kp_ratio ki; the PI acts on the
+       error through the creep lag 1 / (1 + s tl). The true crossover is then at most
+       ``crossover`` (phase margin >= 45 deg over the box with the 300 rad/s low-pass) and rises
+       to it on a soft sample as the box shrinks. Without an estimate this is the rigid sample's
+       gain. **Creep lag.** A Kelvin-Voigt sample makes G ~ G0 (1 + s T) / (1 + s tau_p), T = c / k,
+       tau_p << T: scheduled at the crossover alone, a PI has |L| ~ 1 from 1 / T to the crossover
+       and th4 creeps to its reference with time constant ~T. The lag's pole cancels the plant's
+       zero from below: tl = the box's shortest c / k (a mismatch leaves phase lead and a doublet
+       of residue ~(T - tl) / (wc T^2), pole ~-1 / T), at most ``lag_max``, and short enough that the box's
+       longest plant pole tau_p leaves at most 30 deg of net phase lag at the crossover. Only with
+       a trusted estimate (sigma_k <= confidence k_hat); it rises at most at 1 + tl / 0.2 s per
+       second, falls at once; column ``creep_lag``.
     3. **Dither.** The force per unit dither torque of tone w is |H(jw)|, H = F / tau2 of the
        linearised gripper with the sample Z = k + jwc and the PI loop closed (hold delay included);
        a sum of tones peaks at most at D = sum_i a_i |H(jw_i)|, taken at the worst corner of the box.
@@ -150,6 +158,13 @@ class AdaptiveGrip:
        falling at once. th4_ref = -s4 F_ref / k4: jaw 4 is the force sensor (k4 th4 = s4 F at rest),
        so the static force does not depend on the estimate being right: the estimate decides how
        much of the budget the dither may take and how fast the loop may be.
+    5. **Push and hold.** Once the estimate is trusted the static force stays at that cap for
+       ``settle_time`` s; then the compression u* reached is held by a compression loop frozen at
+       that moment, F_ref = min(k_hat u*, cap) + (c_hat / compression_time) (u* - u) (u from the
+       measured angles, low-passed), never above the cap. A sample with relaxation time T under a
+       force <= cap reaches at most cap / k (1 - exp(-settle_time / T)) in that time: a creeping
+       sample is held at that (smaller) force and no longer creeps (its equilibrium F = k u is
+       steady whatever the estimate's error); a fast one has reached cap / k and stays at the cap.
 
     So the predicted peak |F| is F_ref + g D <= B = (1 - margin) F, at the upper corner of the box;
     ``force_bound`` records it. The guard ``u_min`` stays the hard limit on compression.
