@@ -157,7 +157,7 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     tl = 0.0  # the creep lag (s)
     u_f = 0.0  # low-passed measured compression, m (> 0 compressed)
     a_u = -math.expm1(-h / (0.25 * ap[AP_UTIME]))
-    settle_n = int(round(ap[AP_SETTLE] / h))
+    settle_n = max(1, int(round(ap[AP_SETTLE] / h)))
     n_push = 0  # samples pushed at the cap with a trusted estimate
     u_star = 0.0  # the compression held after the push, m
     f_ff, g_u = 0.0, 0.0  # the compression loop's force (N) and gain (N/m), frozen at the push's end
@@ -360,7 +360,7 @@ def creep_lag(k_lo, k_hi, c_lo, c_hi, wc, lag_max, gp, s):
     (1 + k q), q = s^2 (1 / k2 + 1 / k4)), so that the loop is an integrator's scheduled on the DC
     gain instead of |L| ~ 1 from 1 / T to the crossover (where th4 approaches its reference with
     time constant ~T). At most the box's shortest T (a lag shorter than the plant's lead time
-    leaves phase lead, no slow doublet of the wrong sign), at most ``lag_max``, and short enough
+    leaves phase lead and a slow doublet of residue ~(T - tl) / (wc T^2) only), at most ``lag_max``, and short enough
     that the plant's pole at the box's longest tau_p leaves a net phase of at least -CREEP_PHASE
     at the crossover wc at every corner (a stiff viscous sample puts tau_p near 1 / wc)."""
     if k_hi <= 0.0 or c_lo <= 0.0:

@@ -37,6 +37,9 @@ def adaptive_runs():
     ({"force_max": F, "u_grip": 40e-6}, "u_grip"),
     ({"force_max": F, "dither": Chirp(1e-11)}, "sum of sines"),
     ({"force_max": F, "dither": Sine(1e-11, 20.0, offset=1e-11)}, "sum of sines"),
+    ({"force_max": F, "settle_time": -1.0}, "settle_time"),
+    ({"force_max": F, "compression_time": 0.0}, "compression_time"),
+    ({"force_max": F, "lag_max": float("inf")}, "lag_max"),
 ])
 def test_bad_settings_are_one_line_errors(kwargs, needle):
     with pytest.raises(MicrogripError) as info:
