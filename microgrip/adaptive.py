@@ -115,7 +115,13 @@ class AdaptiveGrip:
         Time constant of the compression loop, s (> 0): its gain is c_hat / compression_time.
         Default 0.15 s.
     lag_max : float
-        Longest creep lag of the th4 loop, s (> 0). Default 10 s.
+        Longest creep lag of the th4 loop, s (>= 0; see the notes); 0: none (the default). With a
+        lag (e.g. 10 s) th4 tracks its reference on a viscous sample within ~1 / crossover instead of
+        creeping to it with time constant ~c / k: the push compresses a creeping sample ~1.5 times
+        further (a firmer hold), but the static force then really sits at its cap while the dither's
+        budget rests on the online damping estimate, which on such samples is 5-10 times low in the
+        first second: on a c/k = 3.3 s sample over 8 noise seeds the peak was 0.88-1.12 F with a
+        10 s lag, 0.52-0.83 F without (README). Default 0.
     estimator : str
         The online estimator: ``'rls'`` (least squares of paper eqs 7-8 on both joints, rates and
         accelerations from the regressions' Savitzky-Golay differentiator applied causally, M
@@ -145,7 +151,8 @@ class AdaptiveGrip:
        and th4 creeps to its reference with time constant ~T. The lag's pole cancels the plant's
        zero from below: tl = the box's shortest c / k (a mismatch leaves phase lead and a doublet
        of residue ~(T - tl) / (wc T^2), pole ~-1 / T), at most ``lag_max``, and short enough that the box's
-       longest plant pole tau_p leaves at most 30 deg of net phase lag at the crossover. Only with
+       longest plant pole tau_p leaves at most 30 deg of net phase lag at the crossover; off by
+       default (``lag_max`` = 0: it raises the peak on viscous samples, see ``lag_max``). Only with
        a trusted estimate (sigma_k <= confidence k_hat); it rises at most at 1 + tl / 0.2 s per
        second, falls at once; column ``creep_lag``.
     3. **Dither.** The force per unit dither torque of tone w is |H(jw)|, H = F / tau2 of the
@@ -190,7 +197,7 @@ class AdaptiveGrip:
     box_floor: float = 0.1
     settle_time: float = 1.0
     compression_time: float = 0.15
-    lag_max: float = 10.0
+    lag_max: float = 0.0
     estimator: str = "rls"
     dt: float | None = None
     tracking_time: float = 0.01
@@ -207,13 +214,14 @@ class AdaptiveGrip:
         for name, unit in (("u_grip", "m"), ("crossover", "rad/s"), ("ki_max", "N m/(rad s)"),
                            ("ref_rise", "s"), ("dither_rise", "s"), ("n_sigma", ""), ("confidence", ""),
                            ("residual_time", "s"), ("warmup", "s"),
-                           ("compression_time", "s"), ("lag_max", "s"), ("inflation", ""), ("tracking_time", "s"),
+                           ("compression_time", "s"), ("inflation", ""), ("tracking_time", "s"),
                            ("tau_max", "N m"), ("guard_gain", "N m/m"), ("filter_frequency", "rad/s")):
             number(f"{o}.{name}", getattr(self, name), positive=True, unit=unit)
         number(f"{o}.kp_ratio", self.kp_ratio, nonneg=True, unit="s")
         number(f"{o}.start_fraction", self.start_fraction, lo=0.0, hi=1.0, lo_open=True)
         number(f"{o}.box_floor", self.box_floor, nonneg=True)
         number(f"{o}.settle_time", self.settle_time, nonneg=True, unit="s")
+        number(f"{o}.lag_max", self.lag_max, nonneg=True, unit="s")
         number(f"{o}.lam", self.lam, lo=0.0, hi=1.0, lo_open=True)
         number(f"{o}.u_min", self.u_min, hi=0.0, hi_open=True, unit="m")
         if self.u_grip >= -self.u_min:

@@ -39,7 +39,7 @@ def adaptive_runs():
     ({"force_max": F, "dither": Sine(1e-11, 20.0, offset=1e-11)}, "sum of sines"),
     ({"force_max": F, "settle_time": -1.0}, "settle_time"),
     ({"force_max": F, "compression_time": 0.0}, "compression_time"),
-    ({"force_max": F, "lag_max": float("inf")}, "lag_max"),
+    ({"force_max": F, "lag_max": -1.0}, "lag_max"),
 ])
 def test_bad_settings_are_one_line_errors(kwargs, needle):
     with pytest.raises(MicrogripError) as info:
@@ -158,8 +158,10 @@ def test_a_creeping_sample_is_held_steady_within_3_s():
     # steady: the sample no longer creeps, its force is its spring's (c du/dt ~ 0) ...
     assert abs(force - CREEPING.k * u) <= 0.05 * force, (force, CREEPING.k * u)
     assert float(np.ptp(last["u_true"])) <= 0.05 * u
-    # ... and it is a grip: no more than the cap brings in ~1 s, a tenth of F at least
-    assert 0.1 * F <= force <= F
+    # ... and it is a grip: at least a third of what a perfect push at the static cap (0.7 B, B = 0.9 F)
+    # brings in the 1 s settle time, 0.7 B (1 - exp(-1 s / T)), and no more than F
+    ideal = 0.7 * 0.9 * F * (1.0 - np.exp(-1.0 / (CREEPING.c / CREEPING.k)))
+    assert ideal / 3.0 <= force <= F, (force / F, ideal / F)
 
 
 def _loop_gain(w, k, c, ki, kp, tl, ctrl, h=1e-4):
@@ -186,7 +188,7 @@ def test_the_creep_lag_keeps_the_th4_loop_safe_over_the_box(k_hat, t_hat, rel):
     from microgrip.kinematics import deformation_gp_core
     from microgrip.params import GripperParams
 
-    ctrl = AdaptiveGrip(force_max=F)
+    ctrl = AdaptiveGrip(force_max=F, lag_max=10.0)
     gp = GripperParams().as_array()
     _, s2, s4 = deformation_gp_core(0.0, 0.0, gp)
     c_hat = k_hat * t_hat
@@ -211,7 +213,7 @@ def test_the_creep_lag_makes_a_creeping_loop_an_integrator():
     from microgrip.kinematics import deformation_gp_core
     from microgrip.params import GripperParams
 
-    ctrl = AdaptiveGrip(force_max=F)
+    ctrl = AdaptiveGrip(force_max=F, lag_max=10.0)
     gp = GripperParams().as_array()
     _, s2, s4 = deformation_gp_core(0.0, 0.0, gp)
     k, c = CREEPING.k, CREEPING.c
