@@ -44,9 +44,9 @@ ESTIMATORS = ("rls",)
 #: compensation's own uncertainty and is inf where the compensation is at its floor, i.e. where the
 #: angle noise is ~all of the damping regressor's energy), the estimate's force at the row's
 #: time (N; the regression lags the smoothing window's half, Differentiator().margin samples) and the
-#: scheduled integral gain (N m/(rad s)).
+#: scheduled integral gain (N m/(rad s)) and the th4 loop's creep lag (s; 0: none).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",
-                    "k_std", "force_hat", "ki")
+                    "k_std", "force_hat", "ki", "creep_lag")
 
 
 def _default_dither() -> Signal:
@@ -104,6 +104,24 @@ class AdaptiveGrip:
     box_floor : float
         The box's half-width is at least this fraction of the estimate (what the linearised
         bias compensation leaves). Default 0.1.
+    settle_time : float
+        Once the estimate is trusted the static force is pushed to its cap for this long, s (>= 0),
+        then the compression reached is held (a compression loop): a creeping sample (Kelvin-Voigt
+        relaxation time T = c / k of a second or more) under the cap reaches no more than
+        cap / k (1 - exp(-settle_time / T)) within that time, and holds it steady at once. 0: no
+        compression loop (the static force stays at the cap; a creeping sample then creeps for
+        several T). Default 1 s.
+    compression_time : float
+        Time constant of the compression loop, s (> 0): its gain is c_hat / compression_time.
+        Default 0.15 s.
+    lag_max : float
+        Longest creep lag of the th4 loop, s (>= 0; see the notes); 0: none (the default). With a
+        lag (e.g. 10 s) th4 tracks its reference on a viscous sample within ~1 / crossover instead of
+        creeping to it with time constant ~c / k: the push compresses a creeping sample ~1.5 times
+        further (a firmer hold), but the static force then really sits at its cap while the dither's
+        budget rests on the online damping estimate, which on such samples is 5-10 times low in the
+        first second: on a c/k = 3.3 s sample over 8 noise seeds the peak was 0.88-1.12 F with a
+        10 s lag, 0.52-0.83 F without (README). Default 0.
     estimator : str
         The online estimator: ``'rls'`` (least squares of paper eqs 7-8 on both joints, rates and
         accelerations from the regressions' Savitzky-Golay differentiator applied causally, M
@@ -123,11 +141,20 @@ class AdaptiveGrip:
 
     1. **Confidence box.** k in [k_lo, k_hi] = k_hat -+ n_sigma sigma_k (clipped at 0 and at a
        rigid 1e3 N/m), c likewise. Before the first estimate the box is [0, rigid]: the worst case.
-    2. **Gains.** ki = crossover / |G(j crossover)| at (k_hi, c_hi), G = th4 / tau2 of the
-       linearised gripper; kp = kp_ratio ki. |G| grows with the sample's impedance, so the upper
-       corner gives the lowest gain: the true crossover is at most ``crossover`` (phase margin
-       ~80 deg with the 300 rad/s low-pass, gain margin ~30), and rises to it on a soft sample as
-       the box shrinks. Without an estimate this is the rigid sample's gain.
+    2. **Gains.** ki = crossover |1 + j crossover tl| / |G(j crossover)| at the box's corner of the
+       largest |G|, G = th4 / tau2 of the linearised gripper; kp = kp_ratio ki; the PI acts on the
+       error through the creep lag 1 / (1 + s tl). The true crossover is then at most
+       ``crossover`` (phase margin >= 45 deg over the box with the 300 rad/s low-pass) and rises
+       to it on a soft sample as the box shrinks. Without an estimate this is the rigid sample's
+       gain. **Creep lag.** A Kelvin-Voigt sample makes G ~ G0 (1 + s T) / (1 + s tau_p), T = c / k,
+       tau_p << T: scheduled at the crossover alone, a PI has |L| ~ 1 from 1 / T to the crossover
+       and th4 creeps to its reference with time constant ~T. The lag's pole cancels the plant's
+       zero from below: tl = the box's shortest c / k (a mismatch leaves phase lead and a doublet
+       of residue ~(T - tl) / (wc T^2), pole ~-1 / T), at most ``lag_max``, and short enough that the box's
+       longest plant pole tau_p leaves at most 30 deg of net phase lag at the crossover; off by
+       default (``lag_max`` = 0: it raises the peak on viscous samples, see ``lag_max``). Only with
+       a trusted estimate (sigma_k <= confidence k_hat); it rises at most at 1 + tl / 0.2 s per
+       second, falls at once; column ``creep_lag``.
     3. **Dither.** The force per unit dither torque of tone w is |H(jw)|, H = F / tau2 of the
        linearised gripper with the sample Z = k + jwc and the PI loop closed (hold delay included);
        a sum of tones peaks at most at D = sum_i a_i |H(jw_i)|, taken at the worst corner of the box.
@@ -138,6 +165,13 @@ class AdaptiveGrip:
        falling at once. th4_ref = -s4 F_ref / k4: jaw 4 is the force sensor (k4 th4 = s4 F at rest),
        so the static force does not depend on the estimate being right: the estimate decides how
        much of the budget the dither may take and how fast the loop may be.
+    5. **Push and hold.** Once the estimate is trusted the static force stays at that cap for
+       ``settle_time`` s; then the compression u* reached is held by a compression loop frozen at
+       that moment, F_ref = min(k_hat u*, cap) + (c_hat / compression_time) (u* - u) (u from the
+       measured angles, low-passed), never above the cap. A sample with relaxation time T under a
+       force <= cap reaches at most cap / k (1 - exp(-settle_time / T)) in that time: a creeping
+       sample is held at that (smaller) force and no longer creeps (its equilibrium F = k u is
+       steady whatever the estimate's error); a fast one has reached cap / k and stays at the cap.
 
     So the predicted peak |F| is F_ref + g D <= B = (1 - margin) F, at the upper corner of the box;
     ``force_bound`` records it. The guard ``u_min`` stays the hard limit on compression.
@@ -161,6 +195,9 @@ class AdaptiveGrip:
     warmup: float = 0.02
     inflation: float = 2.0
     box_floor: float = 0.1
+    settle_time: float = 1.0
+    compression_time: float = 0.15
+    lag_max: float = 0.0
     estimator: str = "rls"
     dt: float | None = None
     tracking_time: float = 0.01
@@ -176,12 +213,15 @@ class AdaptiveGrip:
         number(f"{o}.dither_share", self.dither_share, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         for name, unit in (("u_grip", "m"), ("crossover", "rad/s"), ("ki_max", "N m/(rad s)"),
                            ("ref_rise", "s"), ("dither_rise", "s"), ("n_sigma", ""), ("confidence", ""),
-                           ("residual_time", "s"), ("warmup", "s"), ("inflation", ""), ("tracking_time", "s"),
+                           ("residual_time", "s"), ("warmup", "s"),
+                           ("compression_time", "s"), ("inflation", ""), ("tracking_time", "s"),
                            ("tau_max", "N m"), ("guard_gain", "N m/m"), ("filter_frequency", "rad/s")):
             number(f"{o}.{name}", getattr(self, name), positive=True, unit=unit)
         number(f"{o}.kp_ratio", self.kp_ratio, nonneg=True, unit="s")
         number(f"{o}.start_fraction", self.start_fraction, lo=0.0, hi=1.0, lo_open=True)
         number(f"{o}.box_floor", self.box_floor, nonneg=True)
+        number(f"{o}.settle_time", self.settle_time, nonneg=True, unit="s")
+        number(f"{o}.lag_max", self.lag_max, nonneg=True, unit="s")
         number(f"{o}.lam", self.lam, lo=0.0, hi=1.0, lo_open=True)
         number(f"{o}.u_min", self.u_min, hi=0.0, hi_open=True, unit="m")
         if self.u_grip >= -self.u_min:
@@ -209,7 +249,7 @@ class AdaptiveGrip:
         return np.array([self.force_max, 1.0 - self.margin, self.dither_share, self.u_grip, self.crossover,
                          self.kp_ratio, self.ref_rise, self.dither_rise, self.start_fraction, self.confidence,
                          self.lam, 0.0, self.ki_max, self.n_sigma, self.residual_time, self.warmup,
-                         self.inflation, self.box_floor])
+                         self.inflation, self.box_floor, self.settle_time, self.compression_time, self.lag_max])
 
     def check_dt(self, dt: float) -> float:
         """The sample time the loop runs at, ``dt`` = 1 / rate (s), if it fits these settings."""
