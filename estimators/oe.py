@@ -76,6 +76,79 @@ _RATE_SMOOTH = 0.002  # s: window of the polynomial fit that gives the initial r
 
 
 @dataclass(frozen=True)
+class OffsetTest:
+    """Score test of a constant offset on each angle sensor, at an output-error optimum (SI units).
+
+    The fit assumes the sensors read zero at the jaws' neutral position. A constant offset b on a
+    sensor's reading is not in the model: the fit takes it up in the tissue parameters (k above all:
+    a static deflection tells k only with the zero known), with no trace in the residuals' noise
+    level or whiteness (1 % of theta2's RMS moved k by 40 sigma on a 40 dB record, silently). The
+    test adds the two offsets as nuisance parameters at the optimum, the tissue parameters and the
+    initial state profiled out (Lagrange-multiplier score test, with the Newey-West long-run
+    covariance of the fit's own sandwich).
+
+    Attributes
+    ----------
+    statistic : float
+        The score statistic with the residuals' long-run covariance (robust to residuals that are
+        not white); chi-square with 2 degrees of freedom on a record without offsets.
+    statistic_white : float
+        The same for white residuals: the large-sample twin of the likelihood ratio of the fits
+        with and without the offsets (the robust one is smaller where the residuals are
+        correlated, e.g. by the offset itself).
+    offset, offset_std : (float, float)
+        The offsets of theta2 and theta4 (rad, the reading minus the model) that one Gauss-Newton
+        step of the fit with them gives, and their std.
+    shift : tuple of float
+        How far that step moves each tissue parameter, in its reported sigma (log-parameter step
+        over the log-parameter sigma).
+    """
+
+    statistic: float
+    statistic_white: float
+    offset: tuple[float, float]
+    offset_std: tuple[float, float]
+    shift: tuple[float, ...]
+
+    @property
+    def p_value(self) -> float:
+        """Chance of a statistic at least this large on a record without offsets."""
+        return float(math.exp(-0.5 * self.statistic))  # chi-square survival function, 2 dof
+
+
+def _offset_test(J: np.ndarray, Ainv: np.ndarray, res: np.ndarray, sigma: np.ndarray, lag: int, npar: int,
+                 rep: np.ndarray) -> OffsetTest | None:
+    """:class:`OffsetTest` from the weighted residual Jacobian ``J`` (2n, q) (rows sample-major,
+    both angles), ``Ainv`` = (J^T J)^-1, the weighted residuals ``res`` (2n,) and the reported
+    covariance ``rep`` of the first ``npar`` columns; None where the offsets are not separable
+    from the fitted parameters."""
+    n = len(res) // 2
+    E = np.zeros((2 * n, 2))
+    E[0::2, 0] = -1.0 / sigma[0]  # d residual / d offset: the model reads theta + b
+    E[1::2, 1] = -1.0 / sigma[1]
+    JE = J.T @ E
+    Et = E - J @ (Ainv @ JE)  # the offsets' columns with the fit's own directions projected out
+    G = Et.T @ Et
+    if not (np.all(np.isfinite(G)) and np.linalg.cond(G) < 1e12):
+        return None
+    u = Et.T @ res
+    Gi = np.linalg.inv(G)
+    V = _newey_west((Et * res[:, None]).reshape(n, 2, 2).sum(axis=1), lag)
+    Ch = Gi @ V @ Gi
+    scale = np.sqrt(np.maximum(np.diag(Ch), np.diag(Gi)) / np.diag(Gi))
+    C = Gi * np.outer(scale, scale)
+    b = -Gi @ u
+    stat = float(b @ np.linalg.solve(C, b))
+    dth = -(Ainv @ (J.T @ (E @ b)))[:npar]
+    sd = np.sqrt(np.diag(rep))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where(sd > 0, dth / sd, 0.0)
+    std = np.sqrt(np.diag(C))
+    return OffsetTest(statistic=stat, statistic_white=float(b @ G @ b), offset=(float(b[0]), float(b[1])),
+                      offset_std=(float(std[0]), float(std[1])), shift=tuple(float(v) for v in shift))
+
+
+@dataclass(frozen=True)
 class OEFit:
     """Result of an output-error fit (SI units).
 
@@ -107,6 +180,12 @@ class OEFit:
         Parameters that ended on a bound of :data:`LOG_BOUNDS` (the record does not determine them).
     converged : bool
         The optimiser met its tolerance (not its budget).
+    offset_test : OffsetTest, optional
+        The score test of constant angle-sensor offsets at the optimum (None where they are not
+        separable from the fitted parameters, and when the offsets are fitted).
+    offset : (float, float), optional
+        The fitted offsets of theta2 and theta4 (rad, the reading minus the angle) with
+        ``fit_offset``; None without.
     """
 
     tissue: TissueModel
@@ -122,6 +201,8 @@ class OEFit:
     nfev: int
     at_bound: tuple[str, ...]
     converged: bool = True
+    offset_test: OffsetTest | None = None
+    offset: tuple[float, float] | None = None
 
     @property
     def n_params(self) -> int:
@@ -138,8 +219,9 @@ class _Problem:
 
     def __init__(self, record: Record, gripper: GripperParams, cls: type[TissueModel], hold: str,
                  sigma: tuple[float, float], nsub: int, fit_x0: bool, x0_fixed: np.ndarray,
-                 fine: np.ndarray | None = None):
+                 fine: np.ndarray | None = None, fit_offset: bool = False):
         self.rec = record
+        self.fit_offset = fit_offset  # two more columns: a constant offset on each angle's reading
         # the record's band-limited torque on the fine grid (hold 'cubic'), shared by the problems
         # of one fit: built by the first simulation when not given
         self.fine = fine
@@ -159,6 +241,7 @@ class _Problem:
         if cls.n_extra:
             sc.append(1e-12)  # Maxwell force, N (only sets the integrator's tolerance scale)
         self.sc = np.array(sc)
+        self.sb = self.sigma.copy()  # offsets scaled by the noise: O(1) in the optimiser
         self.z = record.theta / self.sigma
         self.tau = np.ascontiguousarray(record.tau)
         self._key = None
@@ -166,8 +249,12 @@ class _Problem:
 
     def unpack(self, th: np.ndarray, x0_fixed: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         p = np.exp(th[: self.np])
-        x0 = th[self.np:] * self.sc if self.fit_x0 else x0_fixed
+        x0 = th[self.np: self.np + self.nx] * self.sc if self.fit_x0 else x0_fixed
         return p, x0
+
+    def offset(self, th: np.ndarray) -> np.ndarray:
+        """The angle offsets (theta2, theta4) rad of ``th`` (zeros when they are not fitted)."""
+        return th[-2:] * self.sb if self.fit_offset else np.zeros(2)
 
     #: Sensitivities of the iterations. 'exact' (implicit-function theorem at every stage): the
     #: 'cheap' ones (Jacobian frozen over a step, ~2x faster) are off by up to 50 % in the parameter
@@ -191,7 +278,7 @@ class _Problem:
 
     def residuals(self, th: np.ndarray) -> np.ndarray:
         x, _ = self.simulate(th, self.sens_mode)
-        return (self.z - x[:, :2] / self.sigma).ravel()
+        return (self.z - (x[:, :2] + self.offset(th)[None, :]) / self.sigma).ravel()
 
     def jacobian(self, th: np.ndarray) -> np.ndarray:
         _, s = self.simulate(th, self.sens_mode)
@@ -200,6 +287,8 @@ class _Problem:
         cols = [sp]
         if self.fit_x0:
             cols.append(s[:, :2, : self.nx] * self.sc[None, None, :])
+        if self.fit_offset:
+            cols.append(np.broadcast_to(np.diag(self.sb)[None], (len(s), 2, 2)))
         jac = np.concatenate(cols, axis=2) / self.sigma[None, :, None]
         if not np.isfinite(jac).all():
             # the sensitivities overflowed at this point (a start far off in a stiff corner): this
@@ -215,6 +304,9 @@ class _Problem:
         if self.fit_x0:
             lo += [-np.inf] * self.nx
             hi += [np.inf] * self.nx
+        if self.fit_offset:
+            lo += [-np.inf] * 2
+            hi += [np.inf] * 2
         return np.array(lo), np.array(hi)
 
 
@@ -404,9 +496,10 @@ def _newey_west(g: np.ndarray, lag: int) -> np.ndarray:
     return S
 
 
-def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray, sigma=None) -> tuple[np.ndarray, np.ndarray]:
-    """(reported, Fisher bound) covariance of log p, the initial state a nuisance; ``res`` the
-    residuals over ``sigma`` (rad, per angle; ``prob``'s own by default), the weighting of both."""
+def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray, sigma=None, test: bool = True):
+    """(reported, Fisher bound) covariance of log p, the initial state a nuisance, and the
+    :class:`OffsetTest` of the fit; ``res`` the residuals over ``sigma`` (rad, per angle;
+    ``prob``'s own by default), the weighting of all three."""
     prob.sens_mode = "exact"
     J = prob.jacobian(th)  # (2n, q), residuals already divided by prob.sigma
     if sigma is not None:  # the same sensitivities at another weighting: rows rescaled per angle
@@ -434,7 +527,8 @@ def _covariances(prob: _Problem, th: np.ndarray, res: np.ndarray, sigma=None) ->
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(fd > 0, sd / fd, 1.0)
     rep = rep * np.outer(scale, scale)
-    return rep, fisher
+    sig = prob.sigma if sigma is None else np.asarray(sigma, float)
+    return rep, fisher, (_offset_test(J, Ainv, res, sig, lag, npar, rep) if test else None)
 
 
 #: Records of at least this many samples are first fitted on their opening (``fit_output_error``'s ``prefit``).
@@ -446,7 +540,7 @@ PREFIT_FRACTION = 8
 def fit_output_error(record: Record, gripper: GripperParams | None = None, *, model: str = "kelvin-voigt",
                      hold: str = "cubic", sigma_theta=None, start=None, start_state=None, nsub: int | None = None,
                      fit_initial_state: bool = True, max_nfev: int = 60, fallback: bool = True,
-                     prefit: bool = True) -> OEFit:
+                     prefit: bool = True, fit_offset: bool = False) -> OEFit:
     """Output-error fit of ``model`` to ``record`` (see the module docstring).
 
     Parameters
@@ -487,6 +581,11 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         (4 s open-loop records at 10 kHz, 40 dB, on a quiet machine: paper samples 1 and 3 and two
         random ones took 1.5, 8.4, 2.7 and 8.4 s cold, 4-32 whole-record simulations, and take 1.1-3.1
         s to the same optimum); ``nfev`` counts both stages.
+    fit_offset : bool
+        Also fit a constant offset on each angle sensor's reading (rad, the reading minus the
+        angle; :attr:`OEFit.offset`), a nuisance like the initial state: the bounds then hold
+        for a record whose sensors' zero is not known (k's above all). Off by default: the
+        fit's :class:`OffsetTest` says when a record needs it.
 
     Raises
     ------
@@ -518,7 +617,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         try:
             pre = fit_output_error(record.window(0, record.n // PREFIT_FRACTION), g, model=cls.model, hold=hold,
                                    sigma_theta=sigma_theta, nsub=nsub, max_nfev=max_nfev, fallback=fallback,
-                                   prefit=False)
+                                   prefit=False, fit_offset=fit_offset)
         except (NotIdentifiableError, SolverError):
             pre = None  # the opening says too little on its own: the whole record's search as without
         if pre is not None and pre.converged:
@@ -556,16 +655,16 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         start = _positive_start(np.asarray(start, float).ravel(), cls)
 
     def solve(sig, th0, budget):
-        prob = _Problem(record, g, cls, hold, sig, nsub, fit_initial_state, x0_guess, fine)
+        prob = _Problem(record, g, cls, hold, sig, nsub, fit_initial_state, x0_guess, fine, fit_offset)
         try:
             return prob, _lsq(prob, th0, budget)
         except SolverError:
             return prob, None
 
     def pack(p, x0, prob):
-        return np.concatenate([np.log(p), x0 / prob.sc if fit_initial_state else []])
+        return np.concatenate([np.log(p), x0 / prob.sc if fit_initial_state else [], np.zeros(2 if fit_offset else 0)])
 
-    probe = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess)
+    probe = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess, fit_offset=fit_offset)
     prob, sol = solve(sigma, pack(start, x0_guess, probe), max_nfev)
     nfev = nfev_pre + (sol.nfev if sol is not None else 0)
 
@@ -619,7 +718,7 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     # covariances at the ML noise level, from the solver's last simulation when it was at the
     # optimum (the log-p block does not depend on how the state's columns are scaled)
     sig_w = np.maximum(sig_ml, 1e-300)
-    rep_log, fisher_log = _covariances(prob, th, (res / sig_w).ravel(), sig_w)
+    rep_log, fisher_log, offset = _covariances(prob, th, (res / sig_w).ravel(), sig_w, test=not fit_offset)
     p, x0 = prob.unpack(th, x0_guess)
     lo, hi = prob.bounds()
     at_bound = tuple(name for i, name in enumerate(cls.param_names)
@@ -628,7 +727,9 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
     rep_log, fisher_log = 0.5 * (rep_log + rep_log.T), 0.5 * (fisher_log + fisher_log.T)
     return OEFit(tissue=cls.from_array(p), params=p, cov=rep_log * D, crlb=fisher_log * D, x0=np.asarray(x0, float),
                  sigma_theta=(float(sig_ml[0]), float(sig_ml[1])), hold=hold, loglik=loglik, n=n,
-                 residual=res, nfev=int(nfev), at_bound=at_bound, converged=bool(sol.status > 0))
+                 residual=res, nfev=int(nfev), at_bound=at_bound, converged=bool(sol.status > 0),
+                 offset_test=None if fit_offset else offset,
+                 offset=tuple(float(v) for v in prob.offset(th)) if fit_offset else None)
 
 
 @register("oe")
@@ -702,8 +803,12 @@ class OutputError(BatchEstimator):
             start = cal.initial  # the calibration's fit of this model (with its state: 1-2 simulations)
             if cal.initial_state is not None and len(cal.initial_state) == 4 + model_class(s["model"]).n_extra:
                 state = cal.initial_state
+        # a record whose sensors' offsets the calibration fitted (and the runner took off): fitted
+        # again here, from zero, so that the covariance counts them as the bound does
+        offset = cal is not None and cal.sensor_offset is not None
         fit = fit_output_error(record, ctx.gripper, model=s["model"], hold=hold, sigma_theta=sigma, start=start,
-                               start_state=state, nsub=s["substeps"], fit_initial_state=s["fit_initial_state"])
+                               start_state=state, nsub=s["substeps"], fit_initial_state=s["fit_initial_state"],
+                               fit_offset=offset)
         self._fit = fit
         n = record.n
         return BatchResult(np.tile(fit.params, (n, 1)), np.tile(fit.cov, (n, 1, 1)), fit.residual)

@@ -226,6 +226,15 @@ class Record:
                                f"shape {theta.shape}")
         return Record(self.t, theta, self.tau, self.dt, source=f"{self.source} (replica)", attrs=self.attrs)
 
+    def minus_offset(self, offset) -> Record:
+        """The same record with a constant sensor offset (theta2, theta4) rad taken off the
+        measured angles (:attr:`microgrip.calibrate.Calibration.sensor_offset`)."""
+        b = np.asarray(offset, dtype=float)
+        if b.shape != (2,) or not np.isfinite(b).all():
+            raise SettingError(f"Record.minus_offset needs two finite offsets (theta2, theta4) rad, got {offset!r}")
+        return Record(self.t, self.theta - b[None, :], self.tau, self.dt, self.rates, self.accelerations,
+                      self.truth, self.source, self.attrs)
+
     def to_frame(self, truth: bool = True) -> pd.DataFrame:
         """The record as a table with the column contract (truth columns suffixed ``_true``)."""
         cols = {"t": self.t, "theta2": self.theta[:, 0], "theta4": self.theta[:, 1],
