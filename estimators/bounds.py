@@ -58,6 +58,7 @@ def crlb_history(record: Record, gripper: GripperParams | None, calibration: Cal
         The constants the estimators believe.
     calibration : Calibration
         With ``initial`` and ``initial_state`` (the output-error fit): the point of evaluation.
+        With a ``sensor_offset`` the two offsets are nuisance parameters, like the initial state.
     index : numpy.ndarray, optional
         Sample indices (default: every sample).
 
@@ -81,6 +82,8 @@ def crlb_history(record: Record, gripper: GripperParams | None, calibration: Cal
                            cls.model_id, p, g.as_array(), want_sens="exact")
     J = S[:, :2, :] / sigma[None, :, None]  # (n, 2, nx + n_p): columns x0, then log p
     J = np.concatenate([J[:, :, nx:], J[:, :, :nx]], axis=2)  # parameters first
+    if calibration.sensor_offset is not None:  # the sensors' offsets, fitted: two more nuisances
+        J = np.concatenate([J, np.broadcast_to(np.diag(1.0 / sigma)[None], (len(J), 2, 2))], axis=2)
     per = np.einsum("nja,njb->nab", J, J)
     F = np.cumsum(per, axis=0)
     q = J.shape[2]

@@ -10,7 +10,16 @@ calibration, so every estimator setting left at ``None`` comes from the record i
    half-sample delay of the torque: at 200 Hz and 10 kHz a 0.06 rad phase shift of the response,
    which biases the damping by ~10 % if assumed wrong, and which the likelihood tells apart with
    certainty at any useful SNR;
-3. the noise level is that fit's maximum-likelihood value (the residual RMS of each angle).
+3. the noise level is that fit's maximum-likelihood value (the residual RMS of each angle);
+4. a constant offset on the angle sensors: the fit's score test (:class:`estimators.oe.OffsetTest`)
+   asks whether the readings hold one. The model's angles are zero at the jaws' neutral position,
+   and a sensor whose zero is off by a tenth of the noise std moved k by 10 sigma on a 2 s, 40 dB
+   record, with nothing in the residuals' level or whiteness to show it. When the test is
+   significant (:data:`OFFSET_CHI2`) and the offset would move a parameter by more than
+   :data:`OFFSET_SHIFT` sigma, the hold's fit is refitted with the two offsets as nuisance
+   parameters (``Calibration.sensor_offset``): the estimators then see the record with them taken
+   off, and the bounds count them (k's bound ~1.4 times wider on such a record: its static
+   deflection no longer tells k).
 
 When the fit fails (a solver failure on a pathological record) the noise floor stays and the hold
 is the given one or 'zoh', and ``how`` says so.
@@ -26,9 +35,11 @@ from microgrip.calibrate import HOLDS, Calibration, noise_floor, whiteness
 from microgrip.errors import EstimationError
 from microgrip.params import GripperParams
 from microgrip.records import Record
+from microgrip.tissue import model_class
 from microgrip.validation import choice
 
-__all__ = ["calibrate", "misfit", "correlated_share", "MISFIT", "WHITENESS", "SHARE"]
+__all__ = ["calibrate", "misfit", "correlated_share", "MISFIT", "WHITENESS", "SHARE", "OFFSET_CHI2", "OFFSET_SHIFT",
+           "SENSOR_OFFSET"]
 
 #: Residuals of the calibration's fit more than this many times the record's model-free noise floor
 #: (on either angle) mean the model does not explain the record (see :func:`misfit`).
@@ -43,10 +54,17 @@ MISFIT = 2.0
 #: at 10 kHz (within 1.1 sigma).
 WHITENESS = 5.0
 SHARE = 0.25
+#: The angle sensors' offsets are fitted when the score test's statistic (chi-square, 2 degrees of
+#: freedom, on a record without offsets) exceeds OFFSET_CHI2 (p = 1e-3) and the offsets would move
+#: a tissue parameter by more than OFFSET_SHIFT of its sigma (less is inside the error bar).
+OFFSET_CHI2 = 13.8
+OFFSET_SHIFT = 0.5
+#: ``calibrate``'s ``sensor_offset`` choices: test and fit when needed, always fit, never fit.
+SENSOR_OFFSET = ("auto", "fit", "none")
 
 
 def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str | None = None,
-              model: str = "kelvin-voigt", fit: bool = True) -> Calibration:
+              model: str = "kelvin-voigt", fit: bool = True, sensor_offset: str = "auto") -> Calibration:
     """The record's :class:`~microgrip.calibrate.Calibration` (see the module docstring).
 
     Parameters
@@ -62,10 +80,14 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     fit : bool
         Run the output-error fit (default). False: only the model-free noise floor, and the given
         hold (or 'zoh').
+    sensor_offset : {'auto', 'fit', 'none'}
+        Constant offsets on the angle sensors: fitted when the record shows them (default, step 4
+        of the module docstring), always fitted, or never (the sensors' zero known).
     """
     g = gripper if gripper is not None else GripperParams()
     if hold is not None:
         choice("hold", hold, HOLDS)
+    choice("sensor_offset", sensor_offset, SENSOR_OFFSET)
     floor = noise_floor(record)
     how = {"sigma_theta": "model-free: robust high-order differences of the angles"}
     if not fit:
@@ -108,10 +130,46 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     else:
         ll = ", ".join(f"{h} {f.loglik - best.loglik:+.4g}" for h, f in fits.items())
         how["torque_hold"] = f"the best output-error fit of the angles (log-likelihood relative to the best: {ll})"
+    best = _sensor_offset(record, g, model, best, sensor_offset, how)
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
                        initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how,
-                       whiteness=_whiteness(record, best.residual))
+                       whiteness=_whiteness(record, best.residual), sensor_offset=best.offset)
+
+
+def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str, how: dict):
+    """The hold's fit with the sensors' offsets fitted when ``mode`` and the fit's score test ask
+    for it (``how['sensor_offset']`` says what was done), else ``best`` itself."""
+    from .oe import fit_output_error
+
+    test = best.offset_test
+    if mode == "none":
+        how["sensor_offset"] = "none (given: the sensors read zero at the jaws' neutral position)"
+        return best
+    if mode == "auto" and (test is None or _whiteness(record, best.residual) is None):
+        # (on noise-free angles the residual is the integrator's own error, not a sensor's)
+        how["sensor_offset"] = "none (not testable on this record)"
+        return best
+    names = model_class(model).param_names
+    if test is not None:
+        j = int(np.argmax(np.abs(test.shift)))
+        said = (f"score test {test.statistic:.3g} (chi-square, 2 dof: p = {test.p_value:.2g}); an offset of "
+                f"{test.offset[0]:.3g} rad on theta2 and {test.offset[1]:.3g} rad on theta4 would move {names[j]} by "
+                f"{test.shift[j]:+.2g} sigma")
+        if mode == "auto" and not (test.statistic > OFFSET_CHI2 and abs(test.shift[j]) > OFFSET_SHIFT):
+            how["sensor_offset"] = f"none: {said}"
+            return best
+    else:
+        said = "fitting them was asked for"
+    try:
+        fit = fit_output_error(record, g, model=model, hold=best.hold, start=best.params, start_state=best.x0,
+                               fit_offset=True)
+    except EstimationError as exc:
+        how["sensor_offset"] = f"none: the fit with the offsets failed ({exc}); {said}"
+        return best
+    how["sensor_offset"] = (f"fitted, {fit.offset[0]:.3g} rad (theta2) and {fit.offset[1]:.3g} rad (theta4), the "
+                            f"reading minus the angle, taken off the record and counted in the bounds: {said}")
+    return fit
 
 
 def _whiteness(record: Record, residual) -> tuple[float, float] | None:

@@ -107,7 +107,8 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         The constants the estimator believes; the paper's by default.
     calibration : Calibration, optional
         The record's noise level and torque hold; :func:`estimators.calibration.calibrate` of the
-        record by default (settings left at ``None`` come from it).
+        record by default (settings left at ``None`` come from it). Its ``sensor_offset``, if
+        any, is taken off the record's angles before the estimator sees them.
     derivatives : {'derive', 'measured'}
         Regression estimators: rates and accelerations derived from the angles (default), or the
         record's sensor columns.
@@ -155,6 +156,8 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
         from .calibration import calibrate
 
         calibration = calibrate(record, g)
+    if calibration.sensor_offset is not None:  # the estimators see the angles the model means
+        record = record.minus_offset(calibration.sensor_offset)
     # offline, a state estimator may use the record's band-limited torque between samples (the
     # causal cubic an online filter has is 2e-3 of the torque off at 2 kHz: microgrip.reconstruct)
     smooth = SmoothTorque.from_record(record.t, record.tau) if isinstance(estimator, StateEstimator) else None

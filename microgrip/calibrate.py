@@ -60,6 +60,12 @@ class Calibration:
     whiteness : (float, float), optional
         Whiteness of the fit's residuals on theta2, theta4 (:func:`whiteness`: 1 for white
         noise); None without a fit, or when the fit is at the integrator's own accuracy.
+    sensor_offset : (float, float), optional
+        A constant offset of the theta2 and theta4 readings (rad, the reading minus the angle),
+        fitted with the output-error fit when the record shows one
+        (:func:`estimators.calibration.calibrate`); the estimators then see the record with it
+        taken off, and the bounds count it as a nuisance. None: the sensors read zero at the
+        jaws' neutral position.
     """
 
     sigma_theta: tuple[float, float]
@@ -71,6 +77,7 @@ class Calibration:
     model: str = "kelvin-voigt"
     how: Mapping[str, str] = field(default_factory=dict)
     whiteness: tuple[float, float] | None = None
+    sensor_offset: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         s = tuple(number("Calibration.sigma_theta", v, nonneg=True, unit="rad") for v in self.sigma_theta)
@@ -94,6 +101,11 @@ class Calibration:
             if len(w) != 2:
                 raise SettingError("Calibration.whiteness must be (theta2, theta4)")
             object.__setattr__(self, "whiteness", w)
+        if self.sensor_offset is not None:
+            b = tuple(number("Calibration.sensor_offset", v, unit="rad") for v in self.sensor_offset)
+            if len(b) != 2:
+                raise SettingError("Calibration.sensor_offset must be (theta2, theta4) offsets in rad")
+            object.__setattr__(self, "sensor_offset", b)
 
     def to_dict(self) -> dict:
         """Plain values for the JSON sidecar."""
@@ -103,6 +115,8 @@ class Calibration:
             out["initial"] = {"model": self.model, "params": list(self.initial)}
         if self.whiteness is not None:
             out["residual_whiteness"] = list(self.whiteness)
+        if self.sensor_offset is not None:
+            out["sensor_offset_rad"] = list(self.sensor_offset)
         return out
 
 

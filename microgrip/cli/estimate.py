@@ -36,6 +36,9 @@ def add_parser(sub) -> None:
                         "sensor columns theta*_dot, theta*_ddot")
     e.add_argument("--torque-hold", choices=("auto", "zoh", "linear", "cubic"), default="auto",
                    help="how the torques move between samples (default auto: inferred from the record)")
+    e.add_argument("--sensor-offset", choices=("auto", "fit", "none"), default="auto",
+                   help="constant offsets on the angle sensors' readings: fitted when the record shows them "
+                        "(auto, default: a score test), always fitted, or none (the sensors' zero is known)")
     e.add_argument("--model", choices=("kelvin-voigt", "hunt-crossley", "zener"), default=None,
                    help="tissue model to estimate (default kelvin-voigt: c, k; hunt-crossley: k, b, n; zener: k_e, "
                         "k_m, c_m); methods that estimate other models: oe")
@@ -145,7 +148,8 @@ def run(args) -> int:
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
-    cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold, model=model)
+    cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold, model=model,
+                    sensor_offset=args.sensor_offset)
     detector = None
     if args.detect_changes:
         from estimators.detect import Detector
@@ -215,6 +219,8 @@ def run(args) -> int:
         for key in ("sigma_theta", "torque_hold"):
             if key in cal.how:
                 print(f"  {key}: {cal.how[key]}")
+        if cal.sensor_offset is not None:
+            print(f"  sensor_offset: {cal.how['sensor_offset']}")
     # (with --detect-changes the record may hold several tissues, which one fit cannot explain)
     if fit_ratio is not None and max(fit_ratio) > MISFIT and detector is None:
         for j, name in enumerate(("theta2", "theta4")):
