@@ -97,7 +97,8 @@ def one_job(sample: str, tissue: Tissue, loop: str, snr: float, rate: float, see
     t_cal = time.perf_counter() - t0
     rows = []
     for method in methods:
-        row = {**base, "estimator": method, "hold": cal.hold, "calibrate_s": t_cal}
+        row = {**base, "estimator": method, "hold": cal.hold, "calibrate_s": t_cal,
+               "sensor_offset_fitted": cal.sensor_offset is not None}
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():
