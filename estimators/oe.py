@@ -206,8 +206,8 @@ class OEFit:
 
     @property
     def n_params(self) -> int:
-        """Fitted parameters: the tissue's plus the initial state's."""
-        return len(self.params) + len(self.x0)
+        """Fitted parameters: the tissue's plus the initial state's (plus the sensors' offsets)."""
+        return len(self.params) + len(self.x0) + (0 if self.offset is None else 2)
 
 
 def _scale_floor(theta: np.ndarray) -> float:

@@ -85,7 +85,7 @@ def _weights(values: np.ndarray) -> np.ndarray:
 
 
 def select_model(record: Record, gripper: GripperParams | None = None, *, models=MODEL_NAMES, hold: str = "zoh",
-                 sigma_theta=None) -> Selection:
+                 sigma_theta=None, fit_offset: bool = False) -> Selection:
     """Fit each of ``models`` to ``record`` and rank them by BIC (see the module docstring).
 
     Parameters
@@ -100,6 +100,9 @@ def select_model(record: Record, gripper: GripperParams | None = None, *, models
         The record's torque hold (the calibration's).
     sigma_theta : float or (float, float), optional
         Angle noise for the weights (by default each fit's maximum-likelihood value).
+    fit_offset : bool
+        Fit each model with the angle sensors' offsets as nuisance parameters (the calibration's
+        ``sensor_offset``: a model must not win by taking up an offset).
 
     Raises
     ------
@@ -120,7 +123,7 @@ def select_model(record: Record, gripper: GripperParams | None = None, *, models
     for m in order:
         try:
             f = fit_output_error(record, g, model=m, hold=hold, sigma_theta=sigma_theta,
-                                 start=_start(m, kv, record, g))
+                                 start=_start(m, kv, record, g), fit_offset=fit_offset)
         except EstimationError as exc:
             failures[m] = str(exc)
             continue

@@ -41,7 +41,10 @@ def run(args) -> int:
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
-    sel = select_model(record, gripper, models=models, hold=cal.hold)
+    if cal.sensor_offset is not None:  # the models compared on the angles the model means
+        print(f"sensor_offset: {cal.how['sensor_offset']}")
+        record = record.minus_offset(cal.sensor_offset)
+    sel = select_model(record, gripper, models=models, hold=cal.hold, fit_offset=cal.sensor_offset is not None)
     table = sel.table
     if args.out:
         write_csv(table, args.out, inputs=inputs, what="--out")
