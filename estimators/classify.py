@@ -113,14 +113,15 @@ def _model_terms(fit: OEFit) -> tuple[float, np.ndarray, np.ndarray, float]:
     p = fit.params
     C = fit.crlb / np.outer(p, p)
     C = 0.5 * (C + C.T)
-    q_nuis = len(fit.x0)
+    q_nuis = fit.n_params - len(p)  # the initial state (and the sensors' offsets, when fitted)
     n_obs = 2 * fit.n
     base = fit.loglik - 0.5 * q_nuis * math.log(n_obs)
     bic = fit.n_params * math.log(n_obs) - 2 * fit.loglik
     return base, np.log(p), C, bic
 
 
-def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, fallback: bool) -> OEFit | None:
+def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, fallback: bool,
+         fit_offset: bool = False) -> OEFit | None:
     """The highest-likelihood output-error fit of ``model`` from ``starts`` (None if none could be fitted).
 
     The maximum-likelihood estimate is the best of the local optima found: Hunt-Crossley's k, b and
@@ -135,7 +136,7 @@ def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, 
     for j, st in enumerate(starts):
         try:
             f = fit_output_error(window, g, model=model, hold=hold, start=st, fallback=fallback and j == 0,
-                                 max_nfev=FIT_BUDGET, nsub=nsub)
+                                 max_nfev=FIT_BUDGET, nsub=nsub, fit_offset=fit_offset)
         except (NotIdentifiableError, EstimationError):
             continue
         if best is None or f.loglik > best.loglik:
@@ -145,7 +146,7 @@ def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, 
             break
         try:
             f = fit_output_error(window, g, model=model, hold=hold, start=best.params, fallback=False,
-                                 max_nfev=FIT_BUDGET, nsub=nsub)
+                                 max_nfev=FIT_BUDGET, nsub=nsub, fit_offset=fit_offset)
         except (NotIdentifiableError, EstimationError):
             break
         if f.loglik < best.loglik:
@@ -155,7 +156,7 @@ def _fit(window: Record, g: GripperParams, model: str, hold: str, starts: list, 
 
 
 def classify(record: Record, library: Library, gripper: GripperParams | None = None, *, hold: str = "zoh",
-             at: np.ndarray | None = None, start: int = 0) -> Recognition:
+             at: np.ndarray | None = None, start: int = 0, fit_offset: bool = False) -> Recognition:
     """Posterior over the library's classes at checkpoints of ``record`` (module docstring).
 
     Parameters
@@ -172,6 +173,9 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
         Sample indices of the checkpoints (:func:`checkpoints` by default).
     start : int
         First sample of the data used (after a detected change: the sample of the alarm).
+    fit_offset : bool
+        Fit the angle sensors' offsets as nuisance parameters in every fit (the calibration's
+        ``sensor_offset``: give the record with it taken off).
     """
     g = gripper if gripper is not None else GripperParams()
     idx = checkpoints(record) if at is None else np.asarray(at, dtype=int)
@@ -190,7 +194,7 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
                 starts = [prev[m]]
             else:  # first fit of m: from the Kelvin-Voigt match, and from every class of m's prior mean
                 starts = [_start(m, kv, window, g), *(c.tissue.as_array() for c in library.classes if c.model == m)]
-            f = _fit(window, g, m, hold, starts, fallback=m not in prev)
+            f = _fit(window, g, m, hold, starts, fallback=m not in prev, fit_offset=fit_offset)
             if f is None:
                 continue
             if m == "kelvin-voigt":

@@ -32,7 +32,10 @@ def run(args) -> int:
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold)
-    rec = classify(record, library, gripper, hold=cal.hold)
+    if cal.sensor_offset is not None:  # the classes compared on the angles the model means
+        print(f"sensor_offset: {cal.how['sensor_offset']}")
+        record = record.minus_offset(cal.sensor_offset)
+    rec = classify(record, library, gripper, hold=cal.hold, fit_offset=cal.sensor_offset is not None)
     if rec.reason[-1] == NO_FIT:  # not an answer: nothing could be fitted, even to the whole record
         raise NotIdentifiableError(f"{args.data}: no class's model could be fitted to the record ({record.n} samples): "
                                    "record longer, with excitation that moves the jaws")
