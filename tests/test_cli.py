@@ -133,7 +133,9 @@ def test_estimate_warns_when_the_model_does_not_explain_the_record(tmp_path, cap
 def test_a_dead_angle_sensor_is_not_an_answer(tmp_path, capsys):
     # theta4 and tau4 all zero (a disconnected sensor): the output-error fit ends on both of its
     # bounds, whose curvature gave a "k = 1e-10 +- 7e-12" before: now exit 3, the reason, no file;
-    # with theta4 frozen at its mean instead, the estimate says the channel has no sensor noise
+    # with theta4 frozen at its mean instead the calibration reads the constant as the sensor's
+    # offset (its score test), and with it taken off nothing of the tissue is left: exit 3 too; with
+    # the sensors' zero given (--sensor-offset none) the estimate says the channel has no noise
     sim = tmp_path / "sim.csv"
     assert main(["simulate", "--c", "3e-5", "--k", "8e-4", "--controller", "open-loop", "--input", "multisine",
                  "--duration", "0.3", "--snr-db", "40", "--seed", "3", "--quiet", "--out", str(sim)]) == 0
@@ -150,7 +152,9 @@ def test_a_dead_angle_sensor_is_not_an_answer(tmp_path, capsys):
     frozen = df.assign(theta4=float(df.theta4.mean()))
     path = tmp_path / "frozen.csv"
     frozen.to_csv(path, index=False)
-    main(["estimate", str(path), "--torque-hold", "cubic"])
+    assert main(["estimate", str(path), "--torque-hold", "cubic"]) == 3
+    assert "dead sensor" in capsys.readouterr().err
+    main(["estimate", str(path), "--torque-hold", "cubic", "--sensor-offset", "none"])
     out = capsys.readouterr().out
     assert "theta4 does not vary like a sensor's reading" in out, out
 
