@@ -162,8 +162,9 @@ def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str
     else:
         said = "fitting them was asked for"
     try:
+        # from the fit without them (the offsets enter linearly): no grid of starts, which that fit had
         fit = fit_output_error(record, g, model=model, hold=best.hold, start=best.params, start_state=best.x0,
-                               fit_offset=True)
+                               fit_offset=True, fallback=False)
     except EstimationError as exc:
         how["sensor_offset"] = f"none: the fit with the offsets failed ({exc}); {said}"
         return best
