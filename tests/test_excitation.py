@@ -174,20 +174,25 @@ def test_crest_phases_beat_zero_phases():
     assert r < 0.75 * 5 and r <= r0  # Schroeder-level crest: sum of amplitudes is 5
 
 
+def _room_left(df, lim) -> float:
+    """Assert that a simulate() record keeps every limit of ``lim`` (contact included); return the
+    smallest share of a channel's range it leaves unused."""
+    th = df[["theta2_true", "theta4_true"]].abs().to_numpy().max()
+    assert df["tau2"].abs().max() <= lim.tau_max
+    assert df["u_true"].min() >= lim.u_min
+    assert df["u_true"].max() <= 1e-12 * abs(lim.u_min)  # contact kept
+    assert th <= lim.angle_bound()
+    return min(1 - df["tau2"].abs().max() / lim.tau_max, 1 - df["u_true"].min() / lim.u_min, 1 - th / lim.angle_bound())
+
+
 @pytest.mark.parametrize("tissue", [CASE1, VISCOUS, Tissue(1e-9, 1e-2)])
 def test_designed_open_loop_torque_respects_the_limits_in_simulate(tissue):
     d = ex.design_excitation(tissue, duration=0.3, rate=RATE, compare=False, offsets=4)
     lim = d.limits
     assert np.max(np.abs(d.tau2)) <= lim.tau_max
     df = simulate(tissue, OpenLoop(d.signal()), duration=0.3, rate=RATE)
-    assert df["tau2"].abs().max() <= lim.tau_max
-    assert df["u_true"].min() >= lim.u_min
-    assert df["u_true"].max() <= 1e-12 * abs(lim.u_min)  # contact kept
-    assert df[["theta2_true", "theta4_true"]].abs().to_numpy().max() <= lim.angle_bound()
     # the binding limit is used: some channel within 2 % of its range
-    room = [1 - df["tau2"].abs().max() / lim.tau_max, 1 - df["u_true"].min() / lim.u_min,
-            1 - df[["theta2_true", "theta4_true"]].abs().to_numpy().max() / lim.angle_bound()]
-    assert min(room) < 0.02
+    assert _room_left(df, lim) < 0.02
     assert np.all(np.isfinite(d.crlb)) and np.all(d.crlb > 0)
 
 
@@ -230,14 +235,8 @@ def test_default_at_the_same_limits_keeps_every_limit_from_a_feasible_offset(des
     np.testing.assert_allclose(sig(d.t), w * d.default_same_limits_offset + d.default_same_limits_scale * tones,
                                rtol=0, atol=1e-9 * lim.tau_max)
     df = simulate(CASE1, OpenLoop(sig), duration=d.duration, rate=RATE)
-    assert df["tau2"].abs().max() <= lim.tau_max
-    assert df["u_true"].min() >= lim.u_min
-    assert df["u_true"].max() <= 1e-12 * abs(lim.u_min)  # contact kept
-    assert df[["theta2_true", "theta4_true"]].abs().to_numpy().max() <= lim.angle_bound()
     # the largest scale: some channel within 2 % of its range
-    room = [1 - df["tau2"].abs().max() / lim.tau_max, 1 - df["u_true"].min() / lim.u_min,
-            1 - df[["theta2_true", "theta4_true"]].abs().to_numpy().max() / lim.angle_bound()]
-    assert min(room) < 0.02
+    assert _room_left(df, lim) < 0.02
     js = d.to_dict()
     assert set(js["default_same_limits_crlb"]) == {"c", "k"} and js["achieved_default_same_limits"]["within_limits"]
     assert js["default_same_limits_offset_Nm"] == d.default_same_limits_offset
