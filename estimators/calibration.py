@@ -130,24 +130,28 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     else:
         ll = ", ".join(f"{h} {f.loglik - best.loglik:+.4g}" for h, f in fits.items())
         how["torque_hold"] = f"the best output-error fit of the angles (log-likelihood relative to the best: {ll})"
-    best = _sensor_offset(record, g, model, best, sensor_offset, how)
+    white = _whiteness(record, best.residual)
+    fit = _sensor_offset(record, g, model, best, sensor_offset, how, testable=white is not None)
+    if fit is not best:  # refitted with the offsets: its own residuals
+        best, white = fit, _whiteness(record, fit.residual)
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
                        initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how,
-                       whiteness=_whiteness(record, best.residual), sensor_offset=best.offset)
+                       whiteness=white, sensor_offset=best.offset)
 
 
-def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str, how: dict):
+def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str, how: dict, *, testable: bool):
     """The hold's fit with the sensors' offsets fitted when ``mode`` and the fit's score test ask
-    for it (``how['sensor_offset']`` says what was done), else ``best`` itself."""
+    for it (``how['sensor_offset']`` says what was done), else ``best`` itself. ``testable``: the
+    fit's residuals are a sensor's noise (:func:`_whiteness` is not None), not the integrator's
+    error on noise-free angles."""
     from .oe import fit_output_error
 
     test = best.offset_test
     if mode == "none":
         how["sensor_offset"] = "none (given: the sensors read zero at the jaws' neutral position)"
         return best
-    if mode == "auto" and (test is None or _whiteness(record, best.residual) is None):
-        # (on noise-free angles the residual is the integrator's own error, not a sensor's)
+    if mode == "auto" and (test is None or not testable):
         how["sensor_offset"] = "none (not testable on this record)"
         return best
     names = model_class(model).param_names

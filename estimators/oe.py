@@ -139,7 +139,7 @@ def _offset_test(J: np.ndarray, Ainv: np.ndarray, res: np.ndarray, sigma: np.nda
     C = Gi * np.outer(scale, scale)
     b = -Gi @ u
     stat = float(b @ np.linalg.solve(C, b))
-    dth = -(Ainv @ (J.T @ (E @ b)))[:npar]
+    dth = -(Ainv @ (JE @ b))[:npar]  # J^T E b: the step's pull on the fit's own columns
     sd = np.sqrt(np.diag(rep))
     with np.errstate(divide="ignore", invalid="ignore"):
         shift = np.where(sd > 0, dth / sd, 0.0)
