@@ -133,6 +133,8 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     white = _whiteness(record, best.residual)
     fit = _sensor_offset(record, g, model, best, sensor_offset, how, testable=white is not None)
     if fit is not best:  # refitted with the offsets: its own residuals
+        if len(fits) > 1:  # an offset left in the angles also skews the holds' likelihoods
+            fit = _offset_hold(record, g, model, fits, fit, coarse, how)
         best, white = fit, _whiteness(record, fit.residual)
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
@@ -172,9 +174,47 @@ def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str
     except EstimationError as exc:
         how["sensor_offset"] = f"none: the fit with the offsets failed ({exc}); {said}"
         return best
-    how["sensor_offset"] = (f"fitted, {fit.offset[0]:.3g} rad (theta2) and {fit.offset[1]:.3g} rad (theta4), the "
-                            f"reading minus the angle, taken off the record and counted in the bounds: {said}")
+    how["sensor_offset"] = _fitted(fit, said)
     return fit
+
+
+def _fitted(fit, said: str) -> str:
+    """``how['sensor_offset']`` of a fit with the offsets."""
+    return (f"fitted, {fit.offset[0]:.3g} rad (theta2) and {fit.offset[1]:.3g} rad (theta4), the reading minus the "
+            f"angle, taken off the record and counted in the bounds: {said}")
+
+
+def _offset_hold(record: Record, g: GripperParams, model: str, fits: dict, fit, coarse, how: dict):
+    """The torque hold chosen again with the sensors' offsets fitted, ``fit`` (the first choice's
+    fit with them) or the better hold's. An offset left in the readings is a model error that the
+    holds' fits take up differently: a 2 s, 10 kHz open-loop record of a smooth torque with an
+    offset of 7 noise std on theta2 chose 'linear' over the true 'cubic' by 15 in log-likelihood,
+    and its c came out 8 sigma off; with the offsets fitted 'cubic' wins by thousands."""
+    from .oe import fit_output_error
+
+    again = {}
+    for h, f in fits.items():  # at the integrator's own step, as the first comparison
+        s = fit if h == fit.hold else f
+        try:
+            again[h] = fit_output_error(record, g, model=model, hold=h, start=s.params, start_state=s.x0,
+                                        fit_offset=True, fallback=False, max_nfev=20, nsub=coarse)
+        except EstimationError as exc:
+            how[f"fit_{h}_offset"] = str(exc)
+    if not again:
+        return fit
+    h = max(again.values(), key=lambda f: f.loglik).hold
+    ll = ", ".join(f"{k} {f.loglik - again[h].loglik:+.4g}" for k, f in again.items())
+    how["torque_hold"] += f"; chosen again with the sensors' offsets fitted: {h} ({ll})"
+    if h == fit.hold:
+        return fit
+    try:  # the new winner at the fit's fine step, to convergence
+        won = fit_output_error(record, g, model=model, hold=h, start=again[h].params, start_state=again[h].x0,
+                               fit_offset=True, fallback=False)
+    except EstimationError as exc:
+        how[f"fit_{h}_offset"] = str(exc)
+        return fit
+    how["sensor_offset"] = _fitted(won, how["sensor_offset"].split(": ", 1)[1])
+    return won
 
 
 def _whiteness(record: Record, residual) -> tuple[float, float] | None:

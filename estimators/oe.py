@@ -686,7 +686,24 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         rms = float(np.sqrt(np.mean((s.fun.reshape(-1, 2) * np.asarray(sigma)) ** 2)))
         return refine and chi2 > 4.0 and rms > NOISE_FREE_FIT * signal
 
-    if fallback and poor(sol):
+    def offset_explains(s):
+        # a constant offset on the angle sensors, not a poor start, when the fit with the offsets
+        # reaches the noise (they enter linearly: a few simulations from here). The grid of starts
+        # cannot mend an offset: on a 2 s, 10 kHz record with one of 7 noise std on theta2 it took
+        # 450 simulations (80 s) and ended where it began
+        nonlocal nfev
+        if fit_offset or s is None:
+            return False
+        with_offset = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess, fine, True)
+        try:
+            # from the residuals' means: the offsets' least-squares values with the rest held
+            so = _lsq(with_offset, np.concatenate([s.x, s.fun.reshape(-1, 2).mean(axis=0)]), max_nfev)
+        except SolverError:
+            return False
+        nfev += so.nfev
+        return not poor(so)
+
+    if fallback and poor(sol) and not offset_explains(sol):
         best = sol
         delta = typical_compression(record, g) if cls.model == "hunt-crossley" else 1e-6
         for cand in _grid_starts(cls, start, delta):

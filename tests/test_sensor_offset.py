@@ -131,3 +131,20 @@ def test_estimate_takes_the_offset_off_and_keeps_its_sigma_honest(tmp_path, caps
             assert abs(z) < 3 and side["std"]["k"] >= side["crlb"]["k"] * (1 - 1e-9)
         else:
             assert "sensor_offset" not in text and abs(z) > 3  # the failure the test is there for
+
+
+def test_a_large_offset_neither_misleads_the_choice_of_hold_nor_sends_the_fit_to_its_grid(clean):
+    # theta4's zero off by ~80 of its noise std (a jaw-4 torque bias of 1 % of tau2's RMS reads
+    # so): without the offsets fitted 'linear' fitted the smooth torque's record better than
+    # 'cubic', and with the offsets then fitted on 'linear' c came out 8 sigma off
+    b = np.array([0.0, 80.0]) * np.array(calibrate(clean, hold="cubic").sigma_theta)
+    rec = _offset(clean, b)
+    cal = calibrate(rec)
+    assert cal.hold == "cubic" and cal.sensor_offset is not None
+    np.testing.assert_allclose(cal.sensor_offset, b, atol=0.05 * b[1])
+    z = (np.array(cal.initial) - TISSUE.as_array()) / np.sqrt(np.diag(cal.initial_cov))
+    assert np.all(np.abs(z) < 3), z
+    # the residuals far above the noise are the offset's, not a poor start's: no grid of starts
+    # (it took ~450 simulations and ended where it began)
+    plain = fit_output_error(rec, hold="cubic", start=cal.initial, start_state=cal.initial_state)
+    assert plain.nfev < 120
