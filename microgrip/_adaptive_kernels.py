@@ -29,10 +29,10 @@ _jit = cached_jit()
 #: forgetting factor, ki floor, ki cap (N m/(rad s)), sigmas of the bound, residual-variance time (s),
 #: warm-up (s) before the first estimate is used, covariance inflation (residual correlation), relative
 #: floor of the box's half-width; a creeping sample's settle time (s) and compression-loop time (s),
-#: the longest creep lag of the th4 loop (s)
+#: the longest creep lag of the th4 loop (s); the batch-means block of the reported sigmas (s)
 (AP_F, AP_BUDGET, AP_DSHARE, AP_UGRIP, AP_WC, AP_KPR, AP_RISE, AP_DRISE, AP_START, AP_CONF, AP_LAM, AP_KIMIN,
- AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR, AP_SETTLE, AP_UTIME, AP_LAGMAX) = range(21)
-N_AP = 21
+ AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR, AP_SETTLE, AP_UTIME, AP_LAGMAX, AP_BLOCK) = range(22)
+N_AP = 22
 #: the per-sample outputs of the loop (columns of ``a_out``)
 (A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI, A_LAG) = range(12)
 N_A = 12
@@ -147,7 +147,17 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     rows = 0
     warm = int(math.ceil(ap[AP_WARM] / h))
     w0, w1 = 0.0, 0.0
-    p00, p11 = math.inf, math.inf
+    p00, p11 = math.inf, math.inf  # least-squares covariance (diagonal), inflated
+    sd0, sd1 = math.inf, math.inf  # the reported sigmas: batch means and the compensation's own
+    # batch means: per block the compensated sums (phi_c y, phi_k y, phi_c^2, phi_c phi_k, phi_k^2) of
+    # each joint (zb), the sum of their outer products over the complete blocks (sb); the weights
+    # of all rows and of the block in progress (forgetting included)
+    zb = np.zeros(10)
+    sb = np.zeros((10, 10))
+    blk = max(1, int(round(ap[AP_BLOCK] / h)))
+    lam_b = lam ** blk
+    n_in = 0
+    w_all, w_part, nb = 0.0, 0.0, 0.0
     sh0 = 0.0  # the noise's share of the c regressor's energy
     e0, e1 = 0.0, 0.0  # the estimate's change per unit relative error of the noise moments
     have = False
@@ -182,6 +192,9 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
             n_d4 += 1
         # --- the law's settings from the estimate and its bound -----------------------------
         if have:
+            # the box on the (inflated) least-squares sigma: on the reported one (batch means) a
+            # creeping sample's k stays too uncertain to be trusted within seconds, the grip stuck at
+            # its gentle start (measured: 0.27 F on c/k = 2-5 s samples, not settled at 3 s)
             sk = max(math.sqrt(max(p11, 0.0)), ap[AP_FLOOR] * abs(w1) / nsig)
             sc = max(math.sqrt(max(p00, 0.0)), ap[AP_FLOOR] * abs(w0) / nsig)
             k_hi = min(max(w1, 0.0) + nsig * sk, RIGID)
@@ -240,11 +253,8 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         a_out[k, A_GAIN] = gain
         a_out[k, A_CHAT] = w0 if have else math.nan
         a_out[k, A_KHAT] = w1 if have else math.nan
-        # at the compensation's floor c is not determined, and k (which takes up the viscous force the
-        # attenuated c leaves) with it: 7 sigmas off on a creeping sample otherwise
-        floored = not sh0 < 1.0 - KEEP
-        a_out[k, A_CSTD] = (math.inf if floored else math.hypot(math.sqrt(p00), COMP_REL * e0)) if have else math.nan
-        a_out[k, A_KSTD] = (math.inf if floored else math.hypot(math.sqrt(p11), COMP_REL * e1)) if have else math.nan
+        a_out[k, A_CSTD] = sd0 if have else math.nan
+        a_out[k, A_KSTD] = sd1 if have else math.nan
         a_out[k, A_KI] = ki
         a_out[k, A_LAG] = tl
         a_out[k, A_FHAT] = math.nan
@@ -291,15 +301,32 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
                 N[j, 2] = lam * N[j, 2] + nm[j][0] * e_uu
                 N[j, 3] = lam * N[j, 3] + nm[j][1]
                 N[j, 4] = lam * N[j, 4] + nm[j][2]
+            w_all = lam * w_all + 1.0
+            w_part = lam * w_part + 1.0
             for j in range(2):
                 e = y[j] - ph[j][0] * w0 - ph[j][1] * w1
                 v[j] = e * e if rows == 0 else v[j] + alpha * (e * e - v[j])
+                o = 5 * j
+                zb[o] = lam * zb[o] + ph[j][0] * y[j] - nm[j][1]
+                zb[o + 1] = lam * zb[o + 1] + ph[j][1] * y[j] - nm[j][2]
+                zb[o + 2] = lam * zb[o + 2] + ph[j][0] * ph[j][0] - nm[j][0] * e_dd
+                zb[o + 3] = lam * zb[o + 3] + ph[j][0] * ph[j][1] - nm[j][0] * e_du
+                zb[o + 4] = lam * zb[o + 4] + ph[j][1] * ph[j][1] - nm[j][0] * e_uu
                 A[j, 0] = lam * A[j, 0] + ph[j][0] * ph[j][0]
                 A[j, 1] = lam * A[j, 1] + ph[j][0] * ph[j][1]
                 A[j, 2] = lam * A[j, 2] + ph[j][1] * ph[j][1]
                 A[j, 3] = lam * A[j, 3] + ph[j][0] * y[j]
                 A[j, 4] = lam * A[j, 4] + ph[j][1] * y[j]
             rows += 1
+            n_in += 1
+            if n_in == blk:
+                for a in range(10):
+                    for b in range(10):
+                        sb[a, b] = lam_b * sb[a, b] + zb[a] * zb[b]
+                    zb[a] = 0.0
+                nb = lam_b * nb + 1.0
+                n_in = 0
+                w_part = 0.0
             if rows >= warm and v[0] > 0.0 and v[1] > 0.0:
                 # the compensation never removes more than (1 - KEEP) of a regressor's energy (where the
                 # noise is most of it the parameter is then poorly determined, not negative-definite);
@@ -330,6 +357,8 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
                         e1 = abs((r1 / d1 - rho * r0 / d0) / den / d1)
                         sh0 = n00 / (A[0, 0] / v[0] + A[1, 0] / v[1])
                         have = True
+                        sd0, sd1 = _reported_sigma(sb, nb, w_all, w_part, w0, w1, v, q00, q01, q11, 1.0, e0, e1,
+                                                   sh0)
         if k == n - 1:
             break
         st = interval(x, tau, 0.0, k, t, h, nsub, model_id, P, SC, t_switch, it, gp, ys, tp, S, ws)
@@ -337,6 +366,45 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
             return st, k
         z, f, fd = z1, f1, fd1
     return 0, -1
+
+
+@_jit
+def _reported_sigma(sb, nb, w_all, w_part, w0, w1, v, q00, q01, q11, kappa, e0, e1, sh0):
+    """(sigma_c, sigma_k) of the online estimate: a batch-means sandwich Q^-1 M Q^-1 (M the
+    covariance of the blocks' compensated scores, evaluated at the current estimate and weights),
+    times ``kappa``, with the compensation's own uncertainty (COMP_REL) added; inf where fewer than
+    3 blocks are complete or the compensation is at its floor (the angle noise ~all of the damping
+    regressor's energy: c, and k which takes up the viscous force the attenuated c leaves, are then
+    not determined)."""
+    if nb < 3.0 or not sh0 < 1.0 - KEEP or w_all <= w_part:
+        return math.inf, math.inf
+    # the score of a block at w: sum_j (a_j - C_j w) / v_j = H z, z = (a0, a1, C00, C01, C11) per joint
+    hm = np.zeros((2, 10))
+    for j in range(2):
+        o = 5 * j
+        iv = 1.0 / v[j]
+        hm[0, o] = iv
+        hm[0, o + 2] = -w0 * iv
+        hm[0, o + 3] = -w1 * iv
+        hm[1, o + 1] = iv
+        hm[1, o + 3] = -w0 * iv
+        hm[1, o + 4] = -w1 * iv
+    m00 = m01 = m11 = 0.0
+    for a in range(10):
+        for b in range(10):
+            x = sb[a, b]
+            m00 += hm[0, a] * x * hm[0, b]
+            m01 += hm[0, a] * x * hm[1, b]
+            m11 += hm[1, a] * x * hm[1, b]
+    # the block in progress (not in sb) and the two degrees of freedom the estimate takes
+    scale = kappa * w_all / (w_all - w_part) * nb / (nb - 2.0)
+    d0, d1 = math.sqrt(q00), math.sqrt(q11)
+    rho = q01 / (d0 * d1)
+    den = 1.0 - rho * rho
+    i00, i01, i11 = 1.0 / (q00 * den), -rho / (d0 * d1 * den), 1.0 / (q11 * den)
+    p00 = scale * (i00 * i00 * m00 + 2.0 * i00 * i01 * m01 + i01 * i01 * m11)
+    p11 = scale * (i01 * i01 * m00 + 2.0 * i01 * i11 * m01 + i11 * i11 * m11)
+    return math.hypot(math.sqrt(max(p00, 0.0)), COMP_REL * e0), math.hypot(math.sqrt(max(p11, 0.0)), COMP_REL * e1)
 
 
 @_jit

@@ -40,11 +40,12 @@ ESTIMATORS = ("rls",)
 #: Columns the adaptive grip adds to the digital safe grip's table (SI): the jaw-4 reference (rad),
 #: the static force reference (N, compression negative), the compression it implies at the estimate
 #: (m), the force bound the law budgets (N, magnitude), the dither's gain (0..1), the online
-#: estimate and its sigma (N s/m, N/m; NaN before the first; the sigma includes the bias
-#: compensation's own uncertainty and is inf where the compensation is at its floor, i.e. where the
-#: angle noise is ~all of the damping regressor's energy), the estimate's force at the row's
-#: time (N; the regression lags the smoothing window's half, Differentiator().margin samples) and the
-#: scheduled integral gain (N m/(rad s)) and the th4 loop's creep lag (s; 0: none).
+#: estimate and its sigma (N s/m, N/m; NaN before the first; the sigma is a batch-means one over
+#: ``block_time`` blocks plus the bias compensation's own uncertainty, inf until 3 blocks are complete
+#: and where the compensation is at its floor, i.e. where the angle noise is ~all of the damping
+#: regressor's energy), the estimate's force at the row's time (N; the regression lags the smoothing
+#: window's half, ``Differentiator(window).margin`` samples) and the scheduled integral gain
+#: (N m/(rad s)) and the th4 loop's creep lag (s; 0: none).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",
                     "k_std", "force_hat", "ki", "creep_lag")
 
@@ -98,9 +99,9 @@ class AdaptiveGrip:
     warmup : float
         Rows (s of record) before the first estimate is used. Default 0.02 s.
     inflation : float
-        Factor on the least-squares covariance (residual variance times the inverse information):
-        the derived regressors' residuals are correlated over the smoothing window. Default 2
-        (measured: |error| / sigma up to ~3 at 1 on the probe tissues at 40 dB).
+        Factor on the least-squares covariance (residual variance times the inverse information)
+        that the law's box uses (not the reported ``c_std``, ``k_std``, see ``block_time``): the
+        derived regressors' residuals are correlated over the smoothing window. Default 2.
     box_floor : float
         The box's half-width is at least this fraction of the estimate (what the linearised
         bias compensation leaves). Default 0.1.
@@ -122,9 +123,29 @@ class AdaptiveGrip:
         budget rests on the online damping estimate, which on such samples is 5-10 times low in the
         first second: on a c/k = 3.3 s sample over 8 noise seeds the peak was 0.88-1.12 F with a
         10 s lag, 0.52-0.83 F without (README). Default 0.
+    window : float
+        Smoothing window of the online estimator's Savitzky-Golay differentiator
+        (:class:`~microgrip.regressors.Differentiator`, cubic), s (> 0). Default 0.005 s, the
+        regressions' (f_c ~ 500 Hz). Both sides of the regression see the same filter, so any window
+        keeps it unbiased (to first order in the angles); the derivative's noise falls with the
+        window's cube, but a longer window also cuts the dither's upper tones, where a viscous
+        sample's damping shows. Measured at 0.02 s (README): on the 50 benchmark tissues the online c
+        of the c/k = 1-5 s samples within ~30 % by 0.5 s (0.1-0.3 of the truth at 0.005 s) and every
+        grip reached, but on the creeping test sample (c/k = 3.3 s) over 8 noise seeds only 2 grips
+        reached (6 at 0.005 s): there the upper tones carry c, the online c comes out high and k
+        negative, and the estimate is never trusted. Not the default for that reason.
+    block_time : float
+        Block length of the batch-means sigma reported in ``c_std``, ``k_std``, s (> 0; several
+        smoothing windows: the residuals are correlated over about one). Default 0.05 s. The
+        reported sigma is the sandwich Q^-1 M Q^-1 with M the covariance of the blocks' compensated
+        scores at the current estimate, plus the compensation's own uncertainty; the least-squares
+        sigma (``inflation``, which the law's box keeps) put c up to 4 (5 ms) to 10 (20 ms) of its
+        sigmas off on a creeping sample. With few blocks (the first ~0.6 s) it can still be too
+        small: on a c/k = 2 s sample, 1 of 3 noise seeds had c > 4 sigma off at 0.3-0.6 s; from 1 s
+        on over 95 % of its rows were within 2 sigma (``tests/test_adaptive_grip.py``).
     estimator : str
         The online estimator: ``'rls'`` (least squares of paper eqs 7-8 on both joints, rates and
-        accelerations from the regressions' Savitzky-Golay differentiator applied causally, M
+        accelerations from a Savitzky-Golay differentiator (``window``) applied causally, M
         samples late, bias-compensated for the angle noise that the derived regressors carry: the
         noise variance from the angles' fourth differences, its moments in the normal equations
         subtracted; see :mod:`microgrip._adaptive_kernels`).
@@ -198,6 +219,8 @@ class AdaptiveGrip:
     settle_time: float = 1.0
     compression_time: float = 0.15
     lag_max: float = 0.0
+    window: float = 0.005
+    block_time: float = 0.05
     estimator: str = "rls"
     dt: float | None = None
     tracking_time: float = 0.01
@@ -213,7 +236,7 @@ class AdaptiveGrip:
         number(f"{o}.dither_share", self.dither_share, lo=0.0, hi=1.0, lo_open=True, hi_open=True)
         for name, unit in (("u_grip", "m"), ("crossover", "rad/s"), ("ki_max", "N m/(rad s)"),
                            ("ref_rise", "s"), ("dither_rise", "s"), ("n_sigma", ""), ("confidence", ""),
-                           ("residual_time", "s"), ("warmup", "s"),
+                           ("residual_time", "s"), ("warmup", "s"), ("window", "s"), ("block_time", "s"),
                            ("compression_time", "s"), ("inflation", ""), ("tracking_time", "s"),
                            ("tau_max", "N m"), ("guard_gain", "N m/m"), ("filter_frequency", "rad/s")):
             number(f"{o}.{name}", getattr(self, name), positive=True, unit=unit)
@@ -249,7 +272,8 @@ class AdaptiveGrip:
         return np.array([self.force_max, 1.0 - self.margin, self.dither_share, self.u_grip, self.crossover,
                          self.kp_ratio, self.ref_rise, self.dither_rise, self.start_fraction, self.confidence,
                          self.lam, 0.0, self.ki_max, self.n_sigma, self.residual_time, self.warmup,
-                         self.inflation, self.box_floor, self.settle_time, self.compression_time, self.lag_max])
+                         self.inflation, self.box_floor, self.settle_time, self.compression_time, self.lag_max,
+                         self.block_time])
 
     def check_dt(self, dt: float) -> float:
         """The sample time the loop runs at, ``dt`` = 1 / rate (s), if it fits these settings."""
@@ -270,12 +294,12 @@ def dither_tones(sig: Signal) -> tuple[np.ndarray, np.ndarray]:
     return np.array(p[3:3 + nt], float), np.array(p[3 + nt:3 + 2 * nt], float)
 
 
-def _kernels(dt: float) -> np.ndarray:
-    """(3, 2 M + 1): the causal smoothing, rate and acceleration weights of the regressions'
-    default differentiator (:meth:`~microgrip.regressors.Differentiator.centre`, by linearity)."""
+def _kernels(dt: float, window: float = 0.005) -> np.ndarray:
+    """(3, 2 M + 1): the causal smoothing, rate and acceleration weights of the Savitzky-Golay
+    differentiator of ``window`` s (:meth:`~microgrip.regressors.Differentiator.centre`, by linearity)."""
     from .regressors import Differentiator
 
-    diff = Differentiator()
+    diff = Differentiator(window_s=window)
     m = diff.margin(dt)
     kern = diff.centre_kernels(dt)
     out = np.empty((3, 2 * m + 1))
@@ -327,7 +351,7 @@ def simulate_adaptive(tissue: TissueModel | TissueSchedule, ctrl: AdaptiveGrip, 
         x[:len(x0)] = x0
     n = int(round(duration * rate)) + 1
     t = np.arange(n) / rate
-    kern = _kernels(dt)
+    kern = _kernels(dt, ctrl.window)
     kd = np.array([kern[0] @ kern[0], kern[1] @ kern[1], kern[2] @ kern[2], kern[0] @ kern[1], kern[0] @ kern[2],
                    kern[1] @ kern[2]])
     if n <= kern.shape[1] + 2:
