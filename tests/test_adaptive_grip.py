@@ -40,6 +40,8 @@ def adaptive_runs():
     ({"force_max": F, "settle_time": -1.0}, "settle_time"),
     ({"force_max": F, "compression_time": 0.0}, "compression_time"),
     ({"force_max": F, "lag_max": -1.0}, "lag_max"),
+    ({"force_max": F, "window": 0.0}, "window"),
+    ({"force_max": F, "block_time": -0.05}, "block_time"),
 ])
 def test_bad_settings_are_one_line_errors(kwargs, needle):
     with pytest.raises(MicrogripError) as info:
@@ -139,6 +141,47 @@ def test_the_online_sigma_covers_a_creeping_sample(sigma2):
         err, sd = last[f"{p}_hat"] - getattr(tis, p), last[f"{p}_std"]
         assert sd == np.inf or abs(err) <= 3 * sd, (p, err, sd)
     assert (last.c_std == np.inf) == (sigma2 > 1e-5)
+
+
+VISCOUS = Tissue(c=6e-4, k=3e-4)  # c / k = 2 s
+SEEDS = (11, 12, 13)
+
+
+@pytest.fixture(scope="module")
+def viscous_runs():
+    return {(w, seed): simulate(VISCOUS, AdaptiveGrip(force_max=F, window=w), duration=3.0, rate=10_000.0,
+                                noise=Noise.angles(40.0, seed=seed)) for w in (0.005, 0.02) for seed in SEEDS}
+
+
+def _z(df, p, t0=0.3):
+    sel = df[df["t"] >= t0]
+    sd = sel[f"{p}_std"].to_numpy()
+    fin = np.isfinite(sd)
+    return ((sel[f"{p}_hat"].to_numpy() - getattr(VISCOUS, p)) / sd)[fin]
+
+
+@pytest.mark.parametrize("window", [0.005, 0.02])
+def test_the_reported_sigma_covers_a_viscous_sample(viscous_runs, window):
+    # the batch-means sigma (plus the compensation's own) over every row from 1 s on where it is
+    # finite, pooled over three noise seeds: the error within 2 sigma about as often as claimed, and
+    # not far outside (the least-squares sigma put c 4-10 of its sigmas off on such samples). Before
+    # ~0.6 s (a few blocks) it can still be too small: on one of these seeds c was > 4 sigma off there
+    for p in ("c", "k"):
+        z = np.concatenate([_z(viscous_runs[(window, seed)], p, t0=1.0) for seed in SEEDS])
+        assert len(z) > 10_000, p
+        assert np.mean(np.abs(z) <= 2.0) >= 0.9, (p, np.mean(np.abs(z) <= 2.0))
+        assert np.mean(np.abs(z) <= 4.0) >= 0.99, (p, np.mean(np.abs(z) <= 4.0))
+
+
+def test_a_longer_window_makes_the_online_damping_informative_early(viscous_runs):
+    # at 5 ms the angle noise is most of the damping regressor's energy and the online c at 1 s is
+    # ~0.2-0.6 of the truth; at 20 ms the derivative's noise is ~60 times smaller (the window's cube)
+    err = {w: np.median([abs(viscous_runs[(w, seed)]["c_hat"].iloc[10_000] / VISCOUS.c - 1.0) for seed in SEEDS])
+           for w in (0.005, 0.02)}
+    assert err[0.02] <= 0.3 and err[0.02] <= 0.5 * err[0.005], err
+    for seed in SEEDS:  # the control law is the same; the force limit holds either way
+        for w in (0.005, 0.02):
+            assert float(np.abs(viscous_runs[(w, seed)]["force_true"]).max()) <= 1.05 * F
 
 
 CREEPING = Tissue(c=4e-4, k=1.2e-4)  # relaxation time c / k = 3.3 s: a Kelvin-Voigt sample that creeps
