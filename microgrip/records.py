@@ -57,6 +57,7 @@ import pandas as pd
 
 from .errors import InputError, MicrogripError, SettingError
 from .params import GripperParams
+from .validation import show as _show
 
 __all__ = [
     "Record",
@@ -135,6 +136,24 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+_BY_READER = " (build records with read_record or record_from_frame, which check every column)"
+
+
+def _field(name: str, value, shape: tuple[int, ...] | None, unit: str = "s", *, finite: bool = True) -> np.ndarray:
+    """``value`` as a read-only float array of ``shape`` ((n,) when None), finite unless told."""
+    try:
+        a = _frozen(value)
+    except (TypeError, ValueError):
+        raise InputError(f"Record: {name} must be numbers ({unit}), got {type(value).__name__} {_show(value)}"
+                         f"{_BY_READER}") from None
+    if (a.ndim != 1) if shape is None else (a.shape != shape):
+        want = "(n,)" if shape is None else str(shape)
+        raise InputError(f"Record: {name} must have shape {want}, got {a.shape}{_BY_READER}")
+    if finite and not np.isfinite(a).all():
+        raise InputError(f"Record: {name} holds NaN or infinite values ({unit}){_BY_READER}")
+    return a
+
+
 @dataclass(frozen=True, eq=False, repr=False)
 class Record:
     """One validated measurement record (SI units); build it with :func:`record_from_frame` or
@@ -174,11 +193,27 @@ class Record:
     attrs: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("t", "theta", "tau", "rates", "accelerations"):
+        # what the readers guarantee, checked again for a record built by hand (cheap: no copy of
+        # arrays that are already float and contiguous), so that a wrong one fails here in one line
+        # and not deep inside an estimator
+        t = _field("t", self.t, None)
+        n = t.shape[0]
+        if n < 2 or not np.all(np.diff(t) > 0):
+            raise InputError(f"Record: t must hold >= 2 strictly increasing times, s, got {n} sample(s)"
+                             f"{'' if n < 2 else ' not increasing'}{_BY_READER}")
+        object.__setattr__(self, "t", t)
+        for name, unit in (("theta", "rad"), ("tau", "N m"), ("rates", "rad/s"), ("accelerations", "rad/s^2")):
             v = getattr(self, name)
             if v is not None:
-                object.__setattr__(self, name, _frozen(v))
-        object.__setattr__(self, "truth", MappingProxyType({k: _frozen(v) for k, v in self.truth.items()}))
+                object.__setattr__(self, name, _field(name, v, (n, 2), unit))
+        if not (isinstance(self.dt, (int, float, np.integer, np.floating)) and not isinstance(self.dt, bool)
+                and math.isfinite(self.dt) and self.dt > 0):
+            raise InputError(f"Record: dt must be a finite number of s > 0, got {self.dt!r}{_BY_READER}")
+        object.__setattr__(self, "dt", float(self.dt))
+        if not isinstance(self.truth, Mapping) or not isinstance(self.attrs, Mapping):
+            raise InputError(f"Record: truth and attrs must be mappings{_BY_READER}")
+        truth = {k: _field(f"truth[{k!r}]", v, (n,), finite=False) for k, v in self.truth.items()}
+        object.__setattr__(self, "truth", MappingProxyType(truth))
         object.__setattr__(self, "attrs", MappingProxyType(dict(self.attrs)))
 
     def __repr__(self) -> str:
@@ -209,6 +244,8 @@ class Record:
 
     def window(self, start: int, stop: int) -> Record:
         """Samples ``start:stop`` as a record of their own."""
+        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in (start, stop)):
+            raise SettingError(f"Record.window({_show(start)}, {_show(stop)}) needs two integer sample indices")
         if not (0 <= start < stop <= self.n) or stop - start < 2:
             raise SettingError(f"Record.window({start}, {stop}) must lie within 0..{self.n} and hold >= 2 samples")
         sl = slice(start, stop)
@@ -220,7 +257,10 @@ class Record:
     def with_theta(self, theta) -> Record:
         """The same record with other measured angles (n, 2) rad and no sensor columns or truth (a
         replica of the record: e.g. the same torques with another noise draw)."""
-        theta = np.asarray(theta, dtype=float)
+        try:
+            theta = np.asarray(theta, dtype=float)
+        except (TypeError, ValueError):
+            theta = np.full(0, np.nan)
         if theta.shape != self.theta.shape or not np.isfinite(theta).all():
             raise SettingError(f"Record.with_theta needs finite angles of shape {self.theta.shape} rad, got "
                                f"shape {theta.shape}")
@@ -229,7 +269,10 @@ class Record:
     def minus_offset(self, offset) -> Record:
         """The same record with a constant sensor offset (theta2, theta4) rad taken off the
         measured angles (:attr:`microgrip.calibrate.Calibration.sensor_offset`)."""
-        b = np.asarray(offset, dtype=float)
+        try:
+            b = np.asarray(offset, dtype=float)
+        except (TypeError, ValueError):
+            b = np.full(0, np.nan)
         if b.shape != (2,) or not np.isfinite(b).all():
             raise SettingError(f"Record.minus_offset needs two finite offsets (theta2, theta4) rad, got {offset!r}")
         return Record(self.t, self.theta - b[None, :], self.tau, self.dt, self.rates, self.accelerations,
@@ -436,7 +479,8 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
     ``max_n``: :data:`MAX_SAMPLES` for what is to be simulated), a rate that resolves the jaws
     (:func:`min_rate`) and at most :data:`MAX_RATE`.
 
-    ``fix_n`` and ``fix_rate`` end the messages (what to change); without ``fix_rate`` a rate
+    ``fix_n`` and ``fix_rate`` end the messages (what to change; ``fix_rate`` about a rate too low,
+    while a rate too high is "lower it" when ``fix_rate`` is given); without ``fix_rate`` a rate
     that is too low suggests the time unit (milliseconds are the usual mistake).
     """
     g = gripper if gripper is not None else GripperParams()
@@ -456,12 +500,17 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
         step = 1 / rate if rate > 0 else math.inf
         raise error(f"{where}: the sample rate {rate:.4g} Hz (step {step:.4g} s) cannot resolve the jaws' "
                     f"resonance at {need / 2:.4g} Hz: at least {need:.4g} Hz is needed{hint}")
-    if not rate <= MAX_RATE:
-        raise error(f"{where}: the sample rate {rate:.4g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
-                    f"Hz){fix_rate if fix_rate is not None else ': t must be in seconds'}")
+    # (a record sampled at exactly MAX_RATE gives a rate a few ulp above it from its time stamps)
+    if not rate <= MAX_RATE * (1 + 1e-9):
+        # (fix_rate says what to do about a rate too low: here the rate is to come down)
+        raise error(f"{where}: the sample rate {rate:.10g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
+                    f"Hz){': t must be in seconds' if fix_rate is None else ': lower it'}")
 
 
-def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.ndarray, float]:
+def _time_axis(t: np.ndarray, where: str, gripper: GripperParams,
+               readings: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """The uniform grid of the time stamps ``t`` and its step; ``readings`` (n, m), the other
+    measured columns, tell a duplicated row from a time stamp repeated by rounding."""
     n = len(t)
     if n < MIN_SAMPLES:
         check_sampling(n, math.inf, gripper, where=where)
@@ -473,6 +522,19 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.nd
                          "t must be in seconds")
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
+        if span == 0:
+            raise InputError(f"{where}: t is {t[0]:.9g} s on every row: the column t must hold each sample's time "
+                             "in seconds")
+        step = span / (n - 1)
+        if (d[i] == 0 and not np.any(d < 0) and float(np.min(d[d > 0])) > 1.5 * step
+                and (readings is None or not np.array_equal(readings[i], readings[i + 1]))):
+            # not a duplicated row: distinct samples whose stamps were printed with too few digits
+            # (the stamps advance by a quantum coarser than the step, and repeat in between)
+            repeats = int(np.count_nonzero(d == 0))
+            raise InputError(f"{where}: t = {t[i]:.9g} s repeats at rows {i + 1} and {i + 2} with different "
+                             f"readings ({repeats} repeated stamp(s) in all): the time stamps were written with too "
+                             f"few digits for the step of ~{step:.3g} s; write t with more digits (e.g. "
+                             "float_format='%.17g') or rebuild it as t0 + i / rate (do not drop these rows)")
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s; sort by t and drop duplicate rows")
     # the grid t0 + i dt through the first and last stamps, computed on t scaled to [0, 1] (no
@@ -576,7 +638,7 @@ def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -
                          f"{', '.join(MEASURED_COLUMNS)} (s, rad, rad, N m, N m){hint}; it has "
                          f"{shown}{' ...' if len(cols) > 12 else ''}")
     vals = {c: _numeric(frame, c, source, sep) for c in MEASURED_COLUMNS}
-    t, dt = _time_axis(vals["t"], source, g)
+    t, dt = _time_axis(vals["t"], source, g, np.column_stack([vals[c] for c in MEASURED_COLUMNS[1:]]))
     theta = np.column_stack([vals["theta2"], vals["theta4"]])
     tau = np.column_stack([vals["tau2"], vals["tau4"]])
     check_signals(theta, tau, g, where=source)

@@ -212,3 +212,51 @@ def test_a_gripper_no_sensor_can_sample_is_refused(field, value):
     assert MAX_RESONANCE_HZ == MAX_RATE / 2  # a record samples at least twice the jaws' resonance
     with pytest.raises(SettingError, match=r"resonates at .* Hz.*check k\d and I\d"):
         GripperParams(**{field: value})
+
+
+def test_time_stamps_rounded_to_repeats_are_not_called_duplicate_rows(tmp_path):
+    # 10 kHz written with 3 decimals: every stamp repeats ten times, with different readings; the
+    # fix is more digits, never "drop duplicate rows" (which would throw the samples away)
+    df = frame()
+    p = tmp_path / "ms_digits.csv"
+    df.assign(t=df.t.map(lambda v: f"{v:.3f}")).to_csv(p, index=False)
+    with pytest.raises(InputError, match="too few digits") as exc:
+        read_record(p)
+    assert "drop duplicate" not in str(exc.value) and "do not drop" in str(exc.value)
+    # a truly duplicated row keeps its advice; a constant t says so
+    with pytest.raises(InputError, match="drop duplicate rows"):
+        record_from_frame(df.iloc[[*range(100), 99, *range(100, len(df))]])
+    with pytest.raises(InputError, match="every row"):
+        record_from_frame(df.assign(t=1.0))
+
+
+def test_a_record_at_the_highest_rate_reads_back():
+    from microgrip.records import MAX_RATE
+
+    rec = record_from_frame(frame(n=1001, rate=MAX_RATE))  # its stamps give 1/dt a few ulp above MAX_RATE
+    assert rec.rate == pytest.approx(MAX_RATE)
+    with pytest.raises(InputError, match="beyond any gripper sensor"):
+        record_from_frame(frame(n=1001, rate=1.001 * MAX_RATE))
+
+
+def test_a_record_built_by_hand_is_checked():
+    from microgrip.records import Record
+
+    rec = record_from_frame(frame())
+    t, th, tau = rec.t, rec.theta, rec.tau
+    for args, needle in (((t, th[:10], tau, rec.dt), r"theta must have shape \(400, 2\), got \(10, 2\)"),
+                         ((t, th[:, 0], tau, rec.dt), "theta must have shape"),
+                         ((t, th, tau * np.nan, rec.dt), "tau holds NaN"),
+                         ((["a"] * 400, th, tau, rec.dt), "t must be numbers"),
+                         ((t[::-1], th, tau, rec.dt), "strictly increasing"),
+                         ((t, th, tau, 0.0), "dt must be"), ((t, th, tau, float("nan")), "dt must be")):
+        with pytest.raises(InputError, match=needle) as exc:
+            Record(*args)
+        assert "record_from_frame" in str(exc.value)
+    with pytest.raises(SettingError, match="integer"):
+        rec.window(0.5, 10)
+    with pytest.raises(SettingError, match="two finite offsets"):
+        rec.minus_offset("ab")
+    with pytest.raises(SettingError, match="finite angles"):
+        rec.with_theta([["a", "b"]])
+    assert rec.window(np.int64(0), np.int64(10)).n == 10
