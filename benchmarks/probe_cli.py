@@ -126,6 +126,8 @@ def make_workspace(ws: Path) -> Path:
     (ws / "utf16_nobom.csv").write_bytes(text.encode("utf-16-le"))
     (ws / "many_cols.csv").write_text(",".join(f"c{i}" for i in range(3000)) + "\n" + ",".join("1" * 3000) + "\n")
     (ws / "one_col.csv").write_text("t\n" + "\n".join(str(i / 1e4) for i in range(100)) + "\n")
+    rec.assign(t=rec.t.map(lambda v: f"{v:.3f}")).to_csv(ws / "t_3_decimals.csv", index=False)  # 10 kHz in ms digits
+    rec.assign(t=1.0).to_csv(ws / "t_constant.csv", index=False)
     # torques
     tq = df[["t", "tau2", "tau4"]]
     tq.to_csv(ws / "tq.csv", index=False)
@@ -379,6 +381,14 @@ CASES: tuple[Case, ...] = (
        needle=("twice",)),
     _c("estimate --method magic", "settings", "estimate", "rec.csv", "--method", "magic", "--out", "o.csv",
        needle=("magic",)),
+    _c("estimate --method ''", "settings", "estimate", "rec.csv", "--method", "", "--out", "o.csv",
+       needle=("unknown estimator",)),
+    _c("estimate --derivatives measured --method oe (ignored)", "settings", "estimate", "rec.csv", "--method", "oe",
+       "--derivatives", "measured", "--out", "o.csv", needle=("--derivatives", "regression")),
+    _c("estimate --sigma-theta 1 (rad beyond the jaws' reach)", "settings", "estimate", "rec.csv", "--method", "oe",
+       "--sigma-theta", "1,2", "--out", "o.csv", needle=("sigma_theta", "largest angle")),
+    _c("design --sigma-theta 1 (rad beyond the jaws' reach)", "settings", "design", "--c", "3e-5", "--k", "8e-4",
+       "--duration", "0.05", "--sigma-theta", "1", "--out", "d.csv", needle=("sigma_theta", "largest angle")),
     _c("estimate --preset paper --lam 0.9", "settings", "estimate", "rec.csv", "--method", "rls", "--preset",
        "paper", "--lam", "0.9", "--out", "o.csv"),
     # -- files and messages ------------------------------------------------------------------------
@@ -397,7 +407,8 @@ CASES: tuple[Case, ...] = (
                       ("decimal_comma.csv", ("decimal",)), ("extra_field.csv", ("fields",)), ("quote.csv", ()),
                       ("header_only.csv", ("no data",)), ("empty.csv", ("empty",)), ("comments.csv", ("empty",)),
                       ("binary.csv", ("text",)), ("latin1.csv", ("UTF-8",)), ("utf16_nobom.csv", ("text",)),
-                      ("many_cols.csv", ("missing",)), ("one_col.csv", ("missing",)))),
+                      ("many_cols.csv", ("missing",)), ("one_col.csv", ("missing",)),
+                      ("t_3_decimals.csv", ("too few digits",)), ("t_constant.csv", ("every row",)))),
     _c("simulate --torque folder", "files", *SIM, "--torque", "adir", "--out", "o.csv", needle=("folder",),
        forbid=("no such file",)),
     _c("simulate --torque missing", "files", *SIM, "--torque", "missing.csv", "--out", "o.csv",
@@ -422,6 +433,8 @@ CASES: tuple[Case, ...] = (
        "--snr-db", "40", "--out", "ok2.csv", expect=OK, outputs=("ok2.csv",)),
     _c("simulate --torque tab-separated", "quiet-success", *SIM, "--torque", "tq_tab.csv", "--duration", "0.05",
        "--out", "ok3.csv", expect=OK, outputs=("ok3.csv",)),
+    _c("simulate at the highest rate (1e9 Hz)", "quiet-success", "simulate", "--duration", "1e-6", "--rate", "1e9",
+       "--quiet", "--out", "ok6.csv", expect=OK, outputs=("ok6.csv",)),
     _c("simulate --engine control", "quiet-success", "simulate", "--duration", "0.002", "--engine", "control",
        "--quiet", "--out", "ok4.csv", expect=OK, outputs=("ok4.csv",)),
     # -- a handful through the installed entry point --------------------------------------------------

@@ -19,7 +19,7 @@ from microgrip.calibrate import Calibration
 from microgrip.errors import SettingError
 from microgrip.params import GripperParams
 from microgrip.reconstruct import SmoothTorque
-from microgrip.records import Record
+from microgrip.records import Record, angle_limit
 from microgrip.regressors import Differentiator, Regression, build_regression, effective_noise_variance
 from microgrip.validation import show
 
@@ -27,7 +27,7 @@ from .base import BatchEstimator, BatchResult, Context, Estimator, RegressionEst
 from .detect import Detector
 from .rls import default_bandwidth
 
-__all__ = ["run", "history_frame", "regression_noise"]
+__all__ = ["run", "check_settings", "history_frame", "regression_noise"]
 
 
 def _residual_names(m: int) -> list[str]:
@@ -88,6 +88,21 @@ def history_frame(t: np.ndarray, names: tuple[str, ...], res: BatchResult, attrs
     out = pd.DataFrame(cols)
     out.attrs.update(attrs or {})
     return out
+
+
+def check_settings(estimator: Estimator, gripper: GripperParams) -> None:
+    """The settings an estimator's constructor cannot check without the gripper: an angle noise
+    ``sigma_theta`` (rad) beyond :func:`~microgrip.records.angle_limit` (the largest angle the
+    jaws reach; usually a value given in other units) is one :class:`SettingError` line."""
+    sigma = estimator.settings.get("sigma_theta")
+    if sigma is None:
+        return
+    limit = angle_limit(gripper)
+    for name, s in zip(("theta2", "theta4"), np.broadcast_to(np.asarray(sigma, dtype=float), (2,)), strict=True):
+        if s > limit:
+            raise SettingError(f"{estimator.name or type(estimator).__name__} setting sigma_theta = {s:g} rad "
+                               f"({name}) is beyond the largest angle the jaws reach ({limit:.3g} rad): the "
+                               "angle noise's std is in rad (e.g. 1e-7); leave it out to take the record's own")
 
 
 def run(estimator: Estimator, record: Record, gripper: GripperParams | None = None, *,
@@ -152,6 +167,7 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
     g = gripper if gripper is not None else GripperParams()
     if not isinstance(g, GripperParams):
         raise SettingError(f"run: gripper must be a GripperParams or None, got {show(gripper)}")
+    check_settings(estimator, g)
     if calibration is None:
         from .calibration import calibrate
 

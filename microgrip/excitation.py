@@ -1467,6 +1467,9 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
                            "(drop --allow-tension)")
     sigma = default_sigma(tissue, duration, rate, g) if sigma_theta is None else \
         pair("design-excitation: sigma_theta", sigma_theta, "theta2, theta4 rad", positive=True)
+    if max(sigma) > angle_limit(g):
+        raise SettingError(f"design-excitation: sigma_theta = {max(sigma):g} rad is beyond the largest angle the jaws "
+                           f"reach ({angle_limit(g):.3g} rad): the angle noise's std is in rad (e.g. 1e-7)")
     t = _times(duration, rate)
     ramp = min(0.1, duration / 10.0) if ramp is None else number("design-excitation: ramp", ramp, nonneg=True,
                                                                    hi=duration / 2, unit="s")

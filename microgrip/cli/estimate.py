@@ -103,6 +103,7 @@ def at_fit_bound(model: str, names, values, rel: float = 1e-3) -> dict[str, floa
 def run(args) -> int:
     import estimators
     from estimators.calibration import MISFIT, SHARE, WHITENESS, calibrate, correlated_share
+    from estimators.runner import check_settings
     from estimators.runner import run as run_estimator
 
     from .. import __version__
@@ -110,7 +111,7 @@ def run(args) -> int:
     from ..params import GripperParams, load_toml
     from ..records import check_output, read_record, write_all
 
-    method = args.method or DEFAULT_METHOD
+    method = DEFAULT_METHOD if args.method is None else args.method  # --method '' is a mistake, not the default
     estimators.get(method)  # an unknown method fails before any work
     settings = _settings(args, method)
     from ..tissue import MODELS
@@ -138,6 +139,11 @@ def run(args) -> int:
         est = paper_estimator(method)
     else:
         est = estimators.create(method, **settings)
+    if args.derivatives == "measured" and not isinstance(est, estimators.base.RegressionEstimator):
+        regression = ", ".join(n for n in estimators.available()
+                               if issubclass(estimators.get(n), estimators.base.RegressionEstimator))
+        raise SettingError(f"--derivatives measured: the method {method} fits the angles and uses no rates or "
+                           f"accelerations; drop --derivatives, or choose a regression method ({regression})")
     inputs = [p for p in (args.data, args.gripper) if p]
     sidecar = None
     if args.out:
@@ -147,6 +153,7 @@ def run(args) -> int:
             sidecar = Path(str(args.out) + ".json")
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
+    check_settings(est, gripper)  # before the work
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold, model=model,
                     sensor_offset=args.sensor_offset)
