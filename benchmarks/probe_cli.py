@@ -128,6 +128,10 @@ def make_workspace(ws: Path) -> Path:
     (ws / "one_col.csv").write_text("t\n" + "\n".join(str(i / 1e4) for i in range(100)) + "\n")
     rec.assign(t=rec.t.map(lambda v: f"{v:.3f}")).to_csv(ws / "t_3_decimals.csv", index=False)  # 10 kHz in ms digits
     rec.assign(t=1.0).to_csv(ws / "t_constant.csv", index=False)
+    rec.to_csv(ws / "rec.csv.gz", index=False, compression="gzip")
+    (ws / "quoted_decimal_comma.csv").write_text(  # comma-separated, each number quoted with a decimal comma
+        lines[0] + "\n" + "\n".join(",".join(f'"{v.replace(".", ",")}"' for v in ln.split(",")) for ln in lines[1:])
+        + "\n")
     # torques
     tq = df[["t", "tau2", "tau4"]]
     tq.to_csv(ws / "tq.csv", index=False)
@@ -408,7 +412,8 @@ CASES: tuple[Case, ...] = (
                       ("header_only.csv", ("no data",)), ("empty.csv", ("empty",)), ("comments.csv", ("empty",)),
                       ("binary.csv", ("text",)), ("latin1.csv", ("UTF-8",)), ("utf16_nobom.csv", ("text",)),
                       ("many_cols.csv", ("missing",)), ("one_col.csv", ("missing",)),
-                      ("t_3_decimals.csv", ("too few digits",)), ("t_constant.csv", ("every row",)))),
+                      ("t_3_decimals.csv", ("too few digits",)), ("t_constant.csv", ("every row",)),
+                      ("rec.csv.gz", ("gzip",)), ("quoted_decimal_comma.csv", ("decimal comma",)))),
     _c("simulate --torque folder", "files", *SIM, "--torque", "adir", "--out", "o.csv", needle=("folder",),
        forbid=("no such file",)),
     _c("simulate --torque missing", "files", *SIM, "--torque", "missing.csv", "--out", "o.csv",

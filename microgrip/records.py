@@ -312,6 +312,18 @@ def _show_delim(d: str) -> str:
     return f"{d!r} ({_DELIMITER_NAMES.get(d, 'delimiter')})"
 
 
+#: Files that are often given for a CSV file, by their first bytes: what they are, what to do.
+_BINARY_KINDS = (
+    (b"\x1f\x8b", "gzip-compressed data", "decompress it first (gunzip)"),
+    (b"BZh91AY&SY", "bzip2-compressed data", "decompress it first (bunzip2)"),
+    (b"\xfd7zXZ\x00", "xz-compressed data", "decompress it first (unxz)"),
+    (b"\x28\xb5\x2f\xfd", "zstd-compressed data", "decompress it first (unzstd)"),
+    (b"PK\x03\x04", "a ZIP archive (an .xlsx workbook is one)", "unzip it, or save the sheet as CSV"),
+    (b"\xd0\xcf\x11\xe0", "an Office document (an .xls workbook)", "save the sheet as CSV"),
+    (b"\x89HDF", "an HDF5 file", "write the record as CSV"),
+)
+
+
 def _decode(raw: bytes, p: Path, what: str) -> str:
     """The file's text: UTF-8 (with or without BOM), or UTF-16 with its BOM (Excel's "Unicode
     text"); anything else is one line saying what was found."""
@@ -321,6 +333,9 @@ def _decode(raw: bytes, p: Path, what: str) -> str:
         except UnicodeDecodeError:
             raise InputError(f"{p}: starts like UTF-16 text but is not valid UTF-16; save {what} as a UTF-8 "
                              "CSV file") from None
+    for magic, kind, fix in _BINARY_KINDS:
+        if raw.startswith(magic):
+            raise InputError(f"{p}: not a text file but {kind}; {fix} ({what} must be a UTF-8 CSV text file)")
     if b"\x00" in raw:
         raise InputError(f"{p}: not a text file (it holds NUL bytes; {what} must be a UTF-8 CSV text file)")
     try:
@@ -426,7 +441,7 @@ def _not_a_number(where: str, name: str, row: int, text: str, sep: str | None) -
         hint = " (an empty field: fill it, or drop the row)"
     elif text.strip('"').strip() == name:
         hint = " (a second header line: were two files joined? keep the first header only)"
-    elif _DECIMAL_COMMA.match(text) and sep != ",":
+    elif _DECIMAL_COMMA.match(text):  # (with comma delimiters, a quoted "0,5")
         hint = " (a decimal comma: write numbers with a decimal point, 0.5 not 0,5)"
     else:
         others = [d for d in (*_DELIMITERS, " ") if d in text and d != sep]
