@@ -46,7 +46,7 @@ import stat
 import tempfile
 import warnings
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -372,7 +372,29 @@ def _header_names(header: str, sep: str) -> list[str]:
         return [c.strip() for c in header.split(sep)]
 
 
-def _read_table(path: str | Path, what: str) -> tuple[pd.DataFrame, str]:
+def _first_line(text: str) -> str | None:
+    """The first line of ``text`` that is not blank or a comment (without building all lines)."""
+    pos = 0
+    while pos <= len(text):
+        end = text.find("\n", pos)
+        end = len(text) if end < 0 else end
+        line = text[pos:end]
+        if line.strip() and not line.lstrip().startswith("#"):
+            return line
+        pos = end + 1
+    return None
+
+
+def _read_table(path: str | Path, what: str, numeric: Callable[[str], bool] | None = None,
+                need: Sequence[str] = ()) -> tuple[pd.DataFrame, str]:
+    """The table in ``path`` as strings, and its delimiter.
+
+    With ``numeric`` (which stripped column names are kept) and every column of ``need`` in the
+    header, the table is first parsed as floats (exact, and a quarter of the memory of strings: a
+    record of 1e7 rows is ~3 GB of text) and only the kept columns returned; any field that is not
+    a number (anywhere: a text column too) falls back to the string table, whose reading says
+    which field and why.
+    """
     p = Path(path)
     try:
         st = p.stat()
@@ -389,32 +411,51 @@ def _read_table(path: str | Path, what: str) -> tuple[pd.DataFrame, str]:
     except OSError as exc:
         raise InputError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
     text = _decode(raw, p, what)
-    text = text.replace("\r\n", "\n").replace("\r", "\n")
-    lines = [ln for ln in text.split("\n") if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    del raw
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    first = _first_line(text)
+    if first is None:
         raise InputError(f"{p}: the file is empty ({what} needs a header line and data rows)")
-    header = lines[0].split("#", 1)[0]
+    header = first.split("#", 1)[0]
     excel = _EXCEL_SEP.match(header.strip())
     if excel:  # Excel's "sep=;" line names the delimiter; it is not the header (not guessed past: refused)
         raise InputError(f"{p}: the first line {header.strip()!r} is Excel's delimiter hint, not a header; delete "
                          "that line so that the file starts with the column names")
+    markup = {"{": "JSON", "<": "HTML or XML (a download that failed?)"}.get(header.lstrip()[:1])
+    if markup:
+        raise InputError(f"{p}: this is {markup}, not CSV (its first line starts {header.strip()[:20]!r}); {what} "
+                         "is a CSV file whose first line names the columns")
     sep = _header_delimiter(header, p)
     names = _header_names(header, sep)
     counts = Counter(names)
     dup = sorted(c for c, k in counts.items() if k > 1 and c)
     if dup:
         raise InputError(f"{p}: column(s) {', '.join(dup[:5])} appear more than once; keep one of each")
-    try:
-        # the data is anybody's file: whatever pandas cannot parse is the file's problem, said in one line
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            df = pd.read_csv(io.StringIO(text), sep=sep, comment="#", skipinitialspace=True, dtype=str,
-                             keep_default_na=False, quoting=csv.QUOTE_MINIMAL, index_col=False,
-                             engine="c" if sep != _WS else "python")
-    except Exception as exc:  # noqa: BLE001  (pandas' parser errors have no common base class)
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        shown = _show_delim(" " if sep == _WS else sep)
-        raise InputError(f"{p}: not a readable CSV file with {shown} delimiters ({first})") from None
+    data = text.encode("utf-8")  # the parser's input as bytes: a str buffer takes 4 bytes a character
+    del text
+    options = dict(sep=sep, comment="#", skipinitialspace=True, keep_default_na=False, quoting=csv.QUOTE_MINIMAL,
+                   index_col=False, engine="c" if sep != _WS else "python", encoding="utf-8")
+    df = None
+    if numeric is not None and sep != _WS and all(c in names for c in need):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                # every column (usecols would let a row with an extra field through unseen)
+                df = pd.read_csv(io.BytesIO(data), dtype=float, **options)
+            df = df[[c for c in df.columns if numeric(str(c).strip())]]
+        except Exception:  # noqa: BLE001  (a field that is not a number, a short row: the string table says)
+            df = None
+    if df is None:
+        try:
+            # the data is anybody's file: whatever pandas cannot parse is the file's problem, said in one line
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                df = pd.read_csv(io.BytesIO(data), dtype=str, **options)
+        except Exception as exc:  # noqa: BLE001  (pandas' parser errors have no common base class)
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            shown = _show_delim(" " if sep == _WS else sep)
+            raise InputError(f"{p}: not a readable CSV file with {shown} delimiters ({first})") from None
     df.columns = [str(c).strip() for c in df.columns]
     if len(df) == 0:
         raise InputError(f"{p}: no data rows after the header ({what} needs samples)")
@@ -675,9 +716,15 @@ def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -
     return Record(t, theta, tau, dt, rates, accelerations, truth, source, attrs)
 
 
+def _record_column(name: str) -> bool:
+    """The columns a record reads: the measured ones, the sensors' derivatives, truth."""
+    return name in MEASURED_COLUMNS or name in DERIVATIVE_COLUMNS or (
+        name.endswith(TRUTH_SUFFIX) and len(name) > len(TRUTH_SUFFIX))
+
+
 def read_record(path: str | Path, *, gripper: GripperParams | None = None) -> Record:
     """Read and validate a measurement CSV file (see :func:`record_from_frame`)."""
-    df, sep = _read_table(path, "a measurement record")
+    df, sep = _read_table(path, "a measurement record", _record_column, MEASURED_COLUMNS)
     return _record(df, gripper, str(path), sep)
 
 
@@ -685,7 +732,7 @@ def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> T
     """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
     g = gripper if gripper is not None else GripperParams()
     where = str(path)
-    df, sep = _read_table(path, "a torque file")
+    df, sep = _read_table(path, "a torque file", lambda c: c in ("t", "tau2", "tau4"), ("t", "tau2", "tau4"))
     missing = [c for c in ("t", "tau2", "tau4") if c not in df.columns]
     if missing:
         raise InputError(f"{where}: missing column(s) {', '.join(missing)}; a torque file needs t, tau2, tau4 "

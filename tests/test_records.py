@@ -260,3 +260,29 @@ def test_a_record_built_by_hand_is_checked():
     with pytest.raises(SettingError, match="finite angles"):
         rec.with_theta([["a", "b"]])
     assert rec.window(np.int64(0), np.int64(10)).n == 10
+
+
+def test_numbers_read_exactly_with_or_without_other_text_columns(tmp_path):
+    # the reader parses an all-number file as floats (a quarter of the memory of strings) and
+    # falls back to strings when any field is text: both give the same, exact values
+    rng = np.random.default_rng(3)
+    df = frame(theta2=1e-5 * rng.standard_normal(400), tau2=1e-10 * rng.standard_normal(400), c_true=3e-5)
+    fast, slow = tmp_path / "fast.csv", tmp_path / "slow.csv"
+    df.to_csv(fast, index=False, float_format="%.17g")
+    df.assign(note="a label").to_csv(slow, index=False, float_format="%.17g")
+    a, b = read_record(fast), read_record(slow)
+    for x, y in ((a.theta, b.theta), (a.tau, b.tau), (a.t, b.t), (a.truth["c"], b.truth["c"])):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.theta[:, 0], df.theta2.to_numpy())
+    assert set(a.truth) == set(b.truth) == {"c"}
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"\x1f\x8b\x08\x00\x00\x00", "gzip"), (b"PK\x03\x04\x14\x00", "ZIP archive"),
+    (b'{"t": {"0": 0.0}}', "JSON"), (b"<html><body>Not Found</body></html>\n", "HTML"),
+])
+def test_files_that_are_not_csv_are_named(tmp_path, content, needle):
+    p = tmp_path / "x.csv"
+    p.write_bytes(content)
+    with pytest.raises(InputError, match=needle):
+        read_record(p)
