@@ -440,6 +440,8 @@ def iosystem(estimator: Estimator | str, dt: float, gripper: GripperParams | Non
         raise SettingError(f"iosystem needs an estimators.Estimator or a registered name, got {show(estimator)}")
     est = est.clone()
     dt = number("iosystem: dt", dt, positive=True, unit="s")
+    if not isinstance(name, str) or not name.strip():
+        raise SettingError(f"iosystem: name must be a non-empty string (the prefix of its signals), got {show(name)}")
     g = gripper if gripper is not None else GripperParams()
     if not isinstance(g, GripperParams):
         raise SettingError(f"iosystem: gripper must be a GripperParams or None, got {show(gripper)}")

@@ -1445,6 +1445,8 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     """
     from .controller import SafeGrip
 
+    if gripper is not None and not isinstance(gripper, GripperParams):
+        raise SettingError(f"design-excitation: gripper must be a GripperParams or None, got {show(gripper)}")
     g = gripper or GripperParams()
     limits = Limits() if limits is None else limits
     duration, rate = _check_settings(tissue, duration, rate, g, limits)

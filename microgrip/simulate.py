@@ -137,6 +137,18 @@ def _signals(ctrl: SafeGrip | OpenLoop):
     return 0, ctrl.tau2, ctrl.tau4
 
 
+def _check_size(duration, rate) -> None:
+    """At most :data:`~microgrip.records.MAX_SAMPLES` samples (1e300 s would be a numpy
+    "Maximum allowed size exceeded"); duration and rate are checked by :func:`_validate`."""
+    from .records import MAX_SAMPLES, n_samples
+
+    if all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+           for v in (duration, rate)) and n_samples(duration, rate) > MAX_SAMPLES:
+        raise ParameterError(f"simulate: duration {duration:g} s at rate {rate:g} Hz gives "
+                             f"{n_samples(duration, rate):.3g} samples, more than the {MAX_SAMPLES - 1:.0e} one "
+                             "simulation holds: shorten the duration or lower the rate")
+
+
 def _validate(duration, rate, engine, rtol, ctrl, tissue):
     for name, v in (("duration", duration), ("rate", rate), ("rtol", rtol)):
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -244,6 +256,9 @@ def simulate(tissue: TissueModel | TissueSchedule, controller: SafeGrip | OpenLo
         ``df.attrs`` holds ``engine``, ``controller`` and, under the safe grip, ``digital`` and
         ``grip``: whether th4_ref was reached, or why not (:func:`microgrip.controller.grip_status`).
     """
+    if gripper is not None and not isinstance(gripper, GripperParams):
+        raise ParameterError(f"simulate: gripper must be a GripperParams or None, got {type(gripper).__name__}")
+    _check_size(duration, rate)
     if isinstance(controller, AdaptiveGrip):
         from .adaptive import simulate_adaptive
 

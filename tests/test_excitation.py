@@ -358,3 +358,10 @@ def test_cli_sidecar_in_the_way_writes_nothing(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "torque.json" in err, err
     assert not out.exists() and sorted(p.name for p in tmp_path.iterdir()) == ["torque.json"]
+
+
+def test_design_refuses_a_gripper_of_the_wrong_type_and_noise_beyond_the_jaws_reach():
+    with pytest.raises(SettingError, match="gripper must be a GripperParams"):
+        ex.design_excitation(Tissue(3e-5, 8e-4), duration=0.05, gripper="g")  # was an AttributeError
+    with pytest.raises(SettingError, match="largest angle the jaws reach"):
+        ex.design_excitation(Tissue(3e-5, 8e-4), duration=0.05, sigma_theta=1.0)  # rad: other units

@@ -241,6 +241,13 @@ def test_non_positive_dt_is_a_setting_error(dt):
     assert "dt" in _one_line(exc)
 
 
+@pytest.mark.parametrize("name", [5, "", None])
+def test_a_name_that_is_not_a_string_is_a_setting_error(name):
+    with pytest.raises(SettingError) as exc:  # 5 was python-control's TypeError
+        iosystem("rls", DT, name=name)
+    assert "name" in _one_line(exc)
+
+
 def test_dt_that_does_not_match_is_a_setting_error():
     with pytest.raises(SettingError) as exc:
         iosystem("kf", 2e-4, calibration=CAL)

@@ -131,3 +131,17 @@ def test_single_updates_and_context():
         est.update(np.zeros(3), np.zeros((2, 2)))
     with pytest.raises(SettingError, match="NaN"):
         est.update(np.array([np.nan, 0.0]), np.zeros((2, 2)))
+
+
+@pytest.mark.parametrize("name", ["oe", "ekf"])
+def test_an_angle_noise_beyond_the_jaws_reach_is_refused_before_any_work(data, name, monkeypatch):
+    # sigma_theta = 1 rad (a value in other units) was accepted and biased oe's k by 8 sigma
+    import estimators.calibration
+    from estimators import create
+
+    def never(*args, **kwargs):
+        raise AssertionError("calibrated before the settings were checked")
+
+    monkeypatch.setattr(estimators.calibration, "calibrate", never)
+    with pytest.raises(SettingError, match=r"sigma_theta = 1 rad \(theta2\) is beyond the largest angle"):
+        run(create(name, sigma_theta=(1.0, 1e-7)), data)

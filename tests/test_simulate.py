@@ -59,6 +59,8 @@ def test_noise_snr_is_relative_to_channel_rms_and_seeded():
 @pytest.mark.parametrize("kwargs,match", [
     ({"duration": -1.0}, "duration"), ({"rate": float("nan")}, "rate"), ({"engine": "rk4"}, "engine"),
     ({"controller": "pid"}, "controller"), ({"initial_state": (1, 2)}, "initial_state"),
+    ({"gripper": {"k2": 1.0}}, "gripper must be a GripperParams"), ({"gripper": {}}, "gripper must be"),
+    ({"duration": 1e300}, "more than the 1e\\+07"),  # was numpy's "Maximum allowed size exceeded"
 ])
 def test_bad_arguments_get_clear_errors(kwargs, match):
     kwargs = {"duration": 0.01, **kwargs}
