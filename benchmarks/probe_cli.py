@@ -249,6 +249,8 @@ CASES: tuple[Case, ...] = (
        needle=("input",)),
     _c("simulate --out a FIFO", "out-path", *SIM, "--out", "fifo.csv", needle=("regular file",)),
     _c("simulate --out empty", "out-path", *SIM, "--out", "", needle=("file name",)),
+    _c("simulate --out a 304-byte name (refused before the work)", "out-path", *SIM, "--out", "x" * 300 + ".csv",
+       needle=("304 bytes",)),
     _c("estimate --out = input", "out-path", *EST, "--out", "rec.csv", needle=("input",)),
     _c("estimate --out = input (./ spelling)", "out-path", *EST, "--out", "./rec.csv", needle=("input",)),
     _c("estimate --out = input (via ..)", "out-path", *EST, "--out", "adir/../rec.csv", needle=("input",)),

@@ -810,6 +810,15 @@ def check_output(path: str | Path, inputs: Iterable[str | Path] = (), what: str 
         raise SettingError(f"{what} {path}: the folder {parent} does not exist (create it first)")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise SettingError(f"{what} {path}: the folder {parent} is not writable")
+    try:  # known before the work, not at the rename after it
+        name_max = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):
+        name_max = 255
+    size = len(os.fsencode(path.name))
+    if size > name_max:
+        shown = path.name if len(path.name) <= 40 else path.name[:37] + "..."
+        raise SettingError(f"{what} {shown}: the file name is {size} bytes long, more than the {name_max} its folder "
+                           "allows: choose a shorter name")
     return path
 
 
