@@ -58,7 +58,7 @@ from microgrip.integrate import HOLD_IDS, default_scale, simulate_record, torque
 from microgrip.layout import N_JAW
 from microgrip.params import GripperParams
 from microgrip.reconstruct import causal_cubic_error
-from microgrip.records import angle_limit
+from microgrip.records import MAX_SAMPLES, angle_limit
 from microgrip.tissue import MODELS, model_class
 from microgrip.validation import choice, integer, number, pair, show
 
@@ -393,6 +393,10 @@ class _Augmented(StateEstimator):
             qa = (tn / np.array([g.I2, g.I4])) ** 2
         n_p = len(self.param_names)
         qw = np.broadcast_to(np.asarray(s["param_walk"], float), (n_p,)) ** 2
+        if s["init_window"] / context.dt > MAX_SAMPLES:  # its buffer is allocated here (1e300 s: numpy's error)
+            raise SettingError(f"{owner}.init_window = {s['init_window']:g} s is {s['init_window'] / context.dt:.3g} "
+                               f"samples at dt = {context.dt:g} s, more than any record holds ({MAX_SAMPLES - 1:.0e}): "
+                               "give the seconds of data the filter starts from (default 0.1)")
         n_window = max(int(round(s["init_window"] / context.dt)), 4 * (N_JAW + n_p + 1), 10)
         nx = N_JAW + model_class(s["model"]).n_extra
         gate = math.inf if s["outlier_gate"] is None else float(s["outlier_gate"])

@@ -206,6 +206,15 @@ def test_bad_filter_specific_settings():
 
 
 @pytest.mark.parametrize("cls", [AugmentedEKF, AugmentedUKF])
+def test_an_initial_window_beyond_any_record_is_a_setting_error(cls):
+    # its buffer is allocated at reset: 1e300 s was numpy's "Maximum allowed dimension exceeded"
+    est = cls(init_window=1e300)
+    cal = Calibration(sigma_theta=(1e-7, 1e-7), hold="zoh", rate=1e4)
+    with pytest.raises(EstimatorError, match="init_window = 1e\\+300 s is 1e\\+304 samples"):
+        est.reset(Context(gripper=G, dt=1e-4, calibration=cal))
+
+
+@pytest.mark.parametrize("cls", [AugmentedEKF, AugmentedUKF])
 def test_state_handling(cls, clean):
     est = cls()
     with pytest.raises(EstimatorError, match="reset"):
