@@ -395,6 +395,10 @@ CASES: tuple[Case, ...] = (
        "--sigma-theta", "1,2", "--out", "o.csv", needle=("sigma_theta", "largest angle")),
     _c("design --sigma-theta 1 (rad beyond the jaws' reach)", "settings", "design", "--c", "3e-5", "--k", "8e-4",
        "--duration", "0.05", "--sigma-theta", "1", "--out", "d.csv", needle=("sigma_theta", "largest angle")),
+    _c("estimate --method iv --set window_s=1e300", "settings", "estimate", "rec.csv", "--method", "iv", "--set",
+       "window_s=1e300", "--out", "o.csv", needle=("window_s",)),
+    _c("estimate --method sinusoidal --set frequency=1e300", "settings", "estimate", "rec.csv", "--method",
+       "sinusoidal", "--set", "frequency=1e300", "--out", "o.csv", needle=("Nyquist",)),
     _c("estimate --preset paper --lam 0.9", "settings", "estimate", "rec.csv", "--method", "rls", "--preset",
        "paper", "--lam", "0.9", "--out", "o.csv"),
     # -- files and messages ------------------------------------------------------------------------

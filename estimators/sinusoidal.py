@@ -132,6 +132,9 @@ class SinusoidalViscosity(BatchEstimator):
         t, y, phi = reg.t, reg.y[:, 0], reg.phi[:, 0, :]
         duration = float(t[-1] - t[0]) if t.size > 1 else 0.0
         f0 = self._settings["frequency"]
+        if f0 is not None and f0 >= 0.5 / record.dt:  # (1e300 Hz: an integer count of periods numpy cannot hold)
+            raise SettingError(f"sinusoidal: frequency {f0:g} Hz is at or above the record's Nyquist frequency "
+                               f"({0.5 / record.dt:g} Hz at {record.rate:g} Hz): give the excitation's frequency in Hz")
         if f0 is None:
             f0 = dominant_frequency(phi[:, 1], record.dt, 2.0 / duration if duration > 0 else math.inf)
             if not math.isfinite(f0):

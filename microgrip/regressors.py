@@ -29,7 +29,7 @@ from .calibrate import HOLDS
 from .errors import InputError, NotIdentifiableError, SettingError
 from .kinematics import chain, u_dot_core
 from .params import GripperParams
-from .records import Record
+from .records import MAX_SAMPLES, Record
 from .validation import choice, integer, number
 
 __all__ = [
@@ -105,6 +105,10 @@ class Differentiator:
 
     def window_samples(self, dt: float) -> int:
         """Odd window length in samples for the sample period ``dt`` (s)."""
+        if self.window_s / dt > MAX_SAMPLES:  # (what the taps are allocated for: 1e300 s was numpy's error)
+            raise SettingError(f"Differentiator.window_s = {self.window_s:g} s is {self.window_s / dt:.3g} samples at "
+                               f"dt = {dt:g} s, more than any record holds ({MAX_SAMPLES - 1:.0e}): give the smoothing "
+                               "window in s (default 0.005)")
         n = max(int(round(self.window_s / dt)), int(self.polyorder) + 2, 5)
         return n if n % 2 == 1 else n + 1
 
