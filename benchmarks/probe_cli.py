@@ -399,6 +399,11 @@ CASES: tuple[Case, ...] = (
        "window_s=1e300", "--out", "o.csv", needle=("window_s",)),
     _c("estimate --method sinusoidal --set frequency=1e300", "settings", "estimate", "rec.csv", "--method",
        "sinusoidal", "--set", "frequency=1e300", "--out", "o.csv", needle=("Nyquist",)),
+    _c("estimate --method static --set window_s=1e300 (no estimate on any row)", "settings", "estimate", "rec.csv",
+       "--method", "static", "--set", "window_s=1e300", "--out", "o.csv", expect=frozenset({3}),
+       needle=("no estimate",)),
+    _c("estimate --method kf --set q=1e300", "settings", "estimate", "rec.csv", "--method", "kf", "--set", "q=1e300",
+       "--out", "o.csv", expect=frozenset({3}), needle=("kf",)),
     _c("estimate --preset paper --lam 0.9", "settings", "estimate", "rec.csv", "--method", "rls", "--preset",
        "paper", "--lam", "0.9", "--out", "o.csv"),
     # -- files and messages ------------------------------------------------------------------------

@@ -172,6 +172,10 @@ def run(args) -> int:
     crlb = np.array([float(last.get(f"{p}_crlb", math.nan)) for p in names])
     est_cols = hist[list(names)].to_numpy()
     estimated = ~np.all(np.isnan(est_cols), axis=0)  # a parameter a method does not estimate is all-NaN
+    if not estimated.any():  # not one number: an answer line without values (kf q=1e300, static window_s=1e300)
+        raise NotIdentifiableError(f"{method} gave no estimate of {', '.join(names)} on {args.data} (NaN on every "
+                                   "row): its settings or the record leave it nothing to estimate; nothing written "
+                                   f"(the default method, {DEFAULT_METHOD}, is the robust reference)")
     if not np.all(np.isfinite(values[estimated])) or np.any(np.abs(values[estimated]) > 1e30):
         raise DivergedError(f"{method} diverged on {args.data}: its final estimate is not finite; nothing written "
                             "(the default method, oe, is the robust reference)")
