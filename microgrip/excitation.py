@@ -857,9 +857,14 @@ def _fit_scale(tissue, g, limits, t, rate, base, dither, grip, *, s_start=1.0, i
     _, Y0 = run(0.0)
     if not ok(Y0):
         what = "the offset alone" if grip is None else "the safe grip alone (its set-point)"
-        j = int(np.argmax(np.any((Y0 < lo) | (Y0 > hi), axis=0)))
+        out = (Y0 < lo) | (Y0 > hi)
+        j = int(np.argmax(np.any(out, axis=0)))
+        i = int(np.argmax(out[:, j]))  # the first sample out: its bounds (the margin's, in the steady part)
+        margin = " (the limits less their margin, which the steady part keeps)" if steady[i] and (
+            lo[i, j] != lo_0[j] or hi[i, j] != hi_0[j]) else ""
         raise SettingError(f"design-excitation: no excitation can satisfy the limits: {what} takes {CHANNELS[j]} to "
-                           f"[{np.min(Y0[:, j]):.3g}, {np.max(Y0[:, j]):.3g}], outside [{lo_0[j]:.3g}, {hi_0[j]:.3g}]")
+                           f"[{np.min(Y0[:, j]):.3g}, {np.max(Y0[:, j]):.3g}], outside [{lo[i, j]:.3g}, "
+                           f"{hi[i, j]:.3g}]{margin} at t = {t[i]:.4g} s")
 
     def bound(Ys, s):
         slope = (Ys - Y0) / s

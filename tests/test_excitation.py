@@ -365,3 +365,11 @@ def test_design_refuses_a_gripper_of_the_wrong_type_and_noise_beyond_the_jaws_re
         ex.design_excitation(Tissue(3e-5, 8e-4), duration=0.05, gripper="g")  # was an AttributeError
     with pytest.raises(SettingError, match="largest angle the jaws reach"):
         ex.design_excitation(Tissue(3e-5, 8e-4), duration=0.05, sigma_theta=1.0)  # rad: other units
+
+
+def test_an_offset_that_breaks_a_limit_shows_the_bound_it_breaks():
+    # 1 us: the jaws cannot close; the message showed u in [-2.67e-10, 0] "outside [-3e-05, 0]"
+    # (the bounds without the margin, which u was inside)
+    with pytest.raises(SettingError, match=r"outside \[-2.99e-05, -1.5e-07\] \(the limits less their margin") as exc:
+        ex.design_excitation(Tissue(3e-5, 8e-4), duration=1e-6, rate=1e9)
+    assert "[-2.67e-10, 0]" in str(exc.value)
