@@ -90,6 +90,18 @@ def test_replay_of_a_recorded_torque(tmp_path):
     np.testing.assert_allclose(df.tau2, -1e-10)
 
 
+def test_a_torque_file_in_milliseconds_is_warned_about(tmp_path, capsys):
+    # t in ms (0..50 for 50 ms) covers any short simulation: the replay took a sliver of it, silently
+    t = np.linspace(0, 50.0, 501)
+    pd.DataFrame({"t": t, "tau2": -1e-10 * np.cos(t), "tau4": 0.0}).to_csv(tmp_path / "tq_ms.csv", index=False)
+    pd.DataFrame({"t": t / 1e3, "tau2": -1e-10 * np.cos(t), "tau4": 0.0}).to_csv(tmp_path / "tq.csv", index=False)
+    for name, warned in (("tq_ms.csv", True), ("tq.csv", False)):
+        assert main(["simulate", "--torque", str(tmp_path / name), "--duration", "0.05", "--quiet",
+                     "--out", str(tmp_path / "r.csv")]) == 0
+        out = capsys.readouterr()
+        assert ("divide it by 1e3" in out.out) == warned and out.err == ""
+
+
 def test_reproduction_meets_the_paper_with_rls(tmp_path):
     table = reproduce(tmp_path, methods=("rls",), settings=ReproduceSettings(), figures=True)
     assert table.meets_paper.all(), table

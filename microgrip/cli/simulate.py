@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+import numpy as np
+
 from ..errors import InputError, SettingError
 from ._common import key_value, nonneg_int, positive, progress, snr_db
 
@@ -166,13 +168,22 @@ def run(args) -> int:
     from ..controller import OpenLoop, SafeGrip
     from ..measure import Noise
     from ..params import GripperParams
-    from ..records import check_output, check_signals, read_torques, record_from_frame, torque_limit, write_csv
+    from ..records import (
+        MIN_SAMPLES,
+        check_output,
+        check_signals,
+        read_torques,
+        record_from_frame,
+        torque_limit,
+        write_csv,
+    )
     from ..signals import Replay, Zero
     from ..simulate import simulate
     from ..validation import number
 
     gripper, tissue = _tissue(args)
     g = gripper if gripper is not None else GripperParams()
+    warning = None
     inputs = [p for p in (args.torque, args.gripper) if p]
     check_output(args.out, inputs, "--out")  # fail before the work, not after
     _check_sampling(args, g)
@@ -198,6 +209,11 @@ def run(args) -> int:
         if rec.t[0] > 0.0 or rec.t[-1] < args.duration:
             raise SettingError(f"--torque {args.torque} covers t = {rec.t[0]:g}..{rec.t[-1]:g} s, not the simulated "
                                f"0..{args.duration:g} s: shorten --duration or extend the file")
+        inside = int(np.count_nonzero(rec.t <= args.duration))
+        if inside < MIN_SAMPLES and rec.t[-1] >= 100 * args.duration:  # a replay of a fraction of one step
+            warning = (f"warning: only {inside} sample(s) of --torque {args.torque} lie within the simulated "
+                       f"0..{args.duration:g} s (it runs to t = {rec.t[-1]:g} s): the simulation replays a sliver of "
+                       "it; if its t is in milliseconds, divide it by 1e3 (t must be in seconds)")
         hold = args.hold or "linear"
         ctrl = OpenLoop(Replay(tuple(rec.t), tuple(rec.tau[:, 0]), hold=hold),
                         Replay(tuple(rec.t), tuple(rec.tau[:, 1]), hold=hold))
@@ -228,6 +244,8 @@ def run(args) -> int:
     write_csv(df, args.out, inputs=inputs, what="--out")
     print(f"wrote {len(df)} samples ({args.duration:g} s at {args.rate:g} Hz, engine {args.engine}) "
           f"of {_describe(tissue)} to {args.out}")
+    if warning:
+        print(warning)
     grip = df.attrs.get("grip")
     if grip and "force_ratio" in grip:
         print(f"adaptive grip: {grip['status']}: {grip['reason']}; peak |force| = {grip['force_ratio']:.3f} "
