@@ -137,20 +137,22 @@ def _frozen(a: np.ndarray) -> np.ndarray:
 
 
 _BY_READER = " (build records with read_record or record_from_frame, which check every column)"
+_BY_TORQUE_READER = " (read torque files with read_torques, which checks every column)"
 
 
-def _field(name: str, value, shape: tuple[int, ...] | None, unit: str = "s", *, finite: bool = True) -> np.ndarray:
+def _field(name: str, value, shape: tuple[int, ...] | None, unit: str = "s", *, finite: bool = True,
+           what: str = "Record", by: str = _BY_READER) -> np.ndarray:
     """``value`` as a read-only float array of ``shape`` ((n,) when None), finite unless told."""
     try:
         a = _frozen(value)
     except (TypeError, ValueError):
-        raise InputError(f"Record: {name} must be numbers ({unit}), got {type(value).__name__} {_show(value)}"
-                         f"{_BY_READER}") from None
+        raise InputError(f"{what}: {name} must be numbers ({unit}), got {type(value).__name__} {_show(value)}"
+                         f"{by}") from None
     if (a.ndim != 1) if shape is None else (a.shape != shape):
         want = "(n,)" if shape is None else str(shape)
-        raise InputError(f"Record: {name} must have shape {want}, got {a.shape}{_BY_READER}")
+        raise InputError(f"{what}: {name} must have shape {want}, got {a.shape}{by}")
     if finite and not np.isfinite(a).all():
-        raise InputError(f"Record: {name} holds NaN or infinite values ({unit}){_BY_READER}")
+        raise InputError(f"{what}: {name} holds NaN or infinite values ({unit}){by}")
     return a
 
 
@@ -299,8 +301,12 @@ class TorqueRecord:
     source: str = "<DataFrame>"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "t", _frozen(self.t))
-        object.__setattr__(self, "tau", _frozen(self.tau))
+        t = _field("t", self.t, None, what="TorqueRecord", by=_BY_TORQUE_READER)
+        if t.shape[0] < 2 or not np.all(np.diff(t) > 0):
+            raise InputError(f"TorqueRecord: t must hold >= 2 strictly increasing times, s{_BY_TORQUE_READER}")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "tau", _field("tau", self.tau, (t.shape[0], 2), "N m", what="TorqueRecord",
+                                               by=_BY_TORQUE_READER))
 
 
 # ------------------------------------------------------------------------------------ reading

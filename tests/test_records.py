@@ -286,3 +286,14 @@ def test_files_that_are_not_csv_are_named(tmp_path, content, needle):
     p.write_bytes(content)
     with pytest.raises(InputError, match=needle):
         read_record(p)
+
+
+def test_a_torque_record_built_by_hand_is_checked():
+    from microgrip.records import TorqueRecord
+
+    for args, needle in ((([0.0, 1.0], [[0.0, 0.0]]), r"tau must have shape \(2, 2\)"),
+                         (([1.0, 0.0], [[0.0, 0.0]] * 2), "strictly increasing"),
+                         (([0.0, 1.0], [[0.0, np.nan]] * 2), "NaN")):
+        with pytest.raises(InputError, match=needle):
+            TorqueRecord(*args)
+    assert TorqueRecord([0.0, 1.0], [[0.0, 1e-10]] * 2).tau.shape == (2, 2)
