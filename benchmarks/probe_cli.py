@@ -404,6 +404,8 @@ CASES: tuple[Case, ...] = (
        needle=("no estimate",)),
     _c("estimate --method kf --set q=1e300", "settings", "estimate", "rec.csv", "--method", "kf", "--set", "q=1e300",
        "--out", "o.csv", expect=frozenset({3}), needle=("kf",)),
+    _c("estimate --preset paper --method oe (no paper settings: ignored)", "settings", "estimate", "rec.csv",
+       "--method", "oe", "--preset", "paper", "--out", "o.csv", needle=("--preset", "rls")),
     _c("estimate --preset paper --lam 0.9", "settings", "estimate", "rec.csv", "--method", "rls", "--preset",
        "paper", "--lam", "0.9", "--out", "o.csv"),
     # -- files and messages ------------------------------------------------------------------------

@@ -136,6 +136,9 @@ def run(args) -> int:
 
         if settings:
             raise SettingError("--preset paper fixes every setting: drop the other estimator options")
+        if method not in ("rls", "kf"):  # paper_estimator's others are the defaults: the preset would be ignored
+            raise SettingError(f"--preset paper holds the paper's settings of rls and kf; the method {method} has "
+                               "none (it would run with its defaults): drop --preset, or use --method rls or kf")
         est = paper_estimator(method)
     else:
         est = estimators.create(method, **settings)
