@@ -67,7 +67,7 @@ import numpy as np
 import scipy.optimize
 
 from .dynamics import jacobian_core
-from .errors import InputError, SettingError, SolverError
+from .errors import SettingError, SolverError
 from .integrate import default_substeps, simulate_record
 from .kinematics import deformation_core, deformation_gp_core
 from .layout import GP_I2, GP_K2
@@ -1558,11 +1558,9 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
 
 def load_dither(path) -> Replay:
     """The dither that ``microgrip design-excitation --controller safe-grip`` writes (columns ``t``,
-    ``tau2_dither``) as a signal: ``SafeGrip(excitation=load_dither(path))``."""
-    from .records import read_table
+    ``tau2_dither``) as a signal: ``SafeGrip(excitation=load_dither(path))``. The file is checked
+    like every input (:func:`microgrip.records.read_dither`)."""
+    from .records import read_dither
 
-    df = read_table(path, "a dither file")
-    if "t" not in df.columns or "tau2_dither" not in df.columns:
-        raise InputError(f"{path}: a dither file needs columns t, tau2_dither (s, N m); it has "
-                         f"{', '.join(map(str, df.columns[:12]))}")
-    return Replay(tuple(df["t"].to_numpy(float).tolist()), tuple(df["tau2_dither"].to_numpy(float).tolist()))
+    t, dither = read_dither(path)
+    return Replay(tuple(t.tolist()), tuple(dither.tolist()))

@@ -72,6 +72,7 @@ __all__ = [
     "record_from_frame",
     "read_record",
     "read_torques",
+    "read_dither",
     "read_table",
     "check_sampling",
     "n_samples",
@@ -734,26 +735,44 @@ def read_record(path: str | Path, *, gripper: GripperParams | None = None) -> Re
     return _record(df, gripper, str(path), sep)
 
 
-def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> TorqueRecord:
-    """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
-    g = gripper if gripper is not None else GripperParams()
+def _timed_columns(path: str | Path, names: tuple[str, ...], units: str, what: str) -> tuple[np.ndarray, ...]:
+    """``t`` (s, >= 2 samples, strictly increasing) and the columns ``names`` of a CSV file, each
+    numeric and finite (one :class:`InputError` line otherwise)."""
     where = str(path)
-    df, sep = _read_table(path, "a torque file", lambda c: c in ("t", "tau2", "tau4"), ("t", "tau2", "tau4"))
-    missing = [c for c in ("t", "tau2", "tau4") if c not in df.columns]
+    cols = ("t", *names)
+    df, sep = _read_table(path, what, lambda c: c in cols, cols)
+    missing = [c for c in cols if c not in df.columns]
     if missing:
-        raise InputError(f"{where}: missing column(s) {', '.join(missing)}; a torque file needs t, tau2, tau4 "
-                         f"(s, N m, N m); it has {', '.join(map(str, df.columns[:12]))}")
-    t, tau2, tau4 = (_numeric(df, c, where, sep) for c in ("t", "tau2", "tau4"))
+        raise InputError(f"{where}: missing column(s) {', '.join(missing)}; {what} needs {', '.join(cols)} "
+                         f"({units}); it has {', '.join(map(str, df.columns[:12]))}")
+    vals = tuple(_numeric(df, c, where, sep) for c in cols)
+    t = vals[0]
     if len(t) < 2:
-        raise InputError(f"{where}: a torque file needs at least 2 samples, got {len(t)}")
+        raise InputError(f"{where}: {what} needs at least 2 samples, got {len(t)}")
     d = np.diff(t)
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s")
+    return vals
+
+
+def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> TorqueRecord:
+    """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
+    g = gripper if gripper is not None else GripperParams()
+    t, tau2, tau4 = _timed_columns(path, ("tau2", "tau4"), "s, N m, N m", "a torque file")
     tau = np.column_stack([tau2, tau4])
-    check_signals(None, tau, g, where=where)
-    return TorqueRecord(t, tau, where)
+    check_signals(None, tau, g, where=str(path))
+    return TorqueRecord(t, tau, str(path))
+
+
+def read_dither(path: str | Path, *, gripper: GripperParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Read a safe-grip dither file (``microgrip design --controller safe-grip``): columns ``t``
+    (s, strictly increasing) and ``tau2_dither`` (N m, within :func:`torque_limit`); returns both."""
+    g = gripper if gripper is not None else GripperParams()
+    t, dither = _timed_columns(path, ("tau2_dither",), "s, N m", "a dither file")
+    check_signals(None, np.column_stack([dither, np.zeros_like(dither)]), g, where=str(path))
+    return t, dither
 
 
 # ------------------------------------------------------------------------------------ writing

@@ -373,3 +373,21 @@ def test_an_offset_that_breaks_a_limit_shows_the_bound_it_breaks():
     with pytest.raises(SettingError, match=r"outside \[-2.99e-05, -1.5e-07\] \(the limits less their margin") as exc:
         ex.design_excitation(Tissue(3e-5, 8e-4), duration=1e-6, rate=1e9)
     assert "[-2.67e-10, 0]" in str(exc.value)
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("t,tau2_dither\n0,0\n0.1,abc\n0.2,0\n", "'abc' is not a number"),  # was numpy's ValueError
+    ("t,tau2_dither\n0,0\n0.1,\n0.2,0\n", "an empty field"),  # was numpy's ValueError
+    ("t;tau2_dither\n0;0\n0,1;1e-11\n0,2;0\n", "decimal comma"),  # was numpy's ValueError
+    ("t,tau2_dither\n0,0\n0.1,1e300\n0.2,0\n", "N m"),  # was accepted
+    ("t,tau2_dither\n0,0\n0.2,0\n0.1,0\n", "increase strictly"),
+    ("t,tau2\n0,0\n0.1,0\n", "tau2_dither"),
+])
+def test_a_bad_dither_file_is_one_input_error(tmp_path, body, needle):
+    from microgrip.errors import InputError
+
+    path = tmp_path / "dither.csv"
+    path.write_text(body)
+    with pytest.raises(InputError, match=needle) as exc:
+        ex.load_dither(path)
+    assert str(path) in str(exc.value)
