@@ -32,9 +32,9 @@ import math
 import numpy as np
 
 from microgrip.calibrate import HOLDS, Calibration, noise_floor, whiteness
-from microgrip.errors import EstimationError
+from microgrip.errors import EstimationError, SettingError
 from microgrip.params import GripperParams
-from microgrip.records import Record
+from microgrip.records import Record, check_gripper
 from microgrip.tissue import model_class
 from microgrip.validation import choice
 
@@ -84,7 +84,10 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         Constant offsets on the angle sensors: fitted when the record shows them (default, step 4
         of the module docstring), always fitted, or never (the sensors' zero known).
     """
-    g = gripper if gripper is not None else GripperParams()
+    if not isinstance(record, Record):
+        raise SettingError(f"calibrate needs a microgrip.records.Record (read_record / record_from_frame), got "
+                           f"{type(record).__name__}")
+    g = check_gripper(gripper, "calibrate: gripper")
     if hold is not None:
         choice("hold", hold, HOLDS)
     choice("sensor_offset", sensor_offset, SENSOR_OFFSET)

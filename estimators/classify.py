@@ -36,10 +36,10 @@ import numpy as np
 import pandas as pd
 import scipy.stats
 
-from microgrip.errors import EstimationError, NotIdentifiableError
+from microgrip.errors import EstimationError, NotIdentifiableError, SettingError
 from microgrip.integrate import default_substeps
 from microgrip.params import GripperParams
-from microgrip.records import Record
+from microgrip.records import Record, check_gripper
 
 from .library import Library
 from .oe import OEFit, fit_output_error
@@ -177,7 +177,10 @@ def classify(record: Record, library: Library, gripper: GripperParams | None = N
         Fit the angle sensors' offsets as nuisance parameters in every fit (the calibration's
         ``sensor_offset``: give the record with it taken off).
     """
-    g = gripper if gripper is not None else GripperParams()
+    if not isinstance(record, Record):
+        raise SettingError(f"classify needs a microgrip.records.Record (read_record / record_from_frame), got "
+                           f"{type(record).__name__}")
+    g = check_gripper(gripper, "classify: gripper")
     idx = checkpoints(record) if at is None else np.asarray(at, dtype=int)
     models = tuple(dict.fromkeys([*library.models, *MODEL_NAMES]))  # the library's first, then the rest
     labels = library.labels

@@ -35,7 +35,7 @@ import pandas as pd
 
 from microgrip.errors import EstimationError, SettingError
 from microgrip.params import GripperParams
-from microgrip.records import Record
+from microgrip.records import Record, check_gripper
 from microgrip.tissue import MODELS, model_class
 
 from .oe import LOG_BOUNDS, OEFit, fit_output_error, matched_start, typical_compression
@@ -111,8 +111,11 @@ def select_model(record: Record, gripper: GripperParams | None = None, *, models
     EstimationError
         When no candidate could be fitted.
     """
-    g = gripper if gripper is not None else GripperParams()
-    names = tuple(models)
+    if not isinstance(record, Record):
+        raise SettingError(f"select_model needs a microgrip.records.Record (read_record / record_from_frame), got "
+                           f"{type(record).__name__}")
+    g = check_gripper(gripper, "select_model: gripper")
+    names = (models,) if isinstance(models, str) else tuple(models)  # one name, not its letters
     unknown = [m for m in names if m not in MODELS]
     if unknown or not names or len(set(names)) != len(names):
         raise SettingError(f"--models must be distinct names among {', '.join(MODEL_NAMES)}, got {', '.join(names)}")

@@ -84,6 +84,7 @@ __all__ = [
     "staged_folder",
     "write_all",
     "check_output",
+    "check_gripper",
     "angle_limit",
     "torque_limit",
     "min_rate",
@@ -105,6 +106,26 @@ MAX_SAMPLES = 10_000_001
 MAX_RATE = 1e9
 _DELIMITERS = ",;\t|"
 _WS = r"\s+"  # pandas' separator for runs of white space
+
+
+def check_gripper(gripper, where: str = "gripper") -> GripperParams:
+    """``gripper`` if it is a :class:`GripperParams`, the paper's for None; anything else is one
+    :class:`SettingError` line (not an AttributeError deep in a limit)."""
+    if gripper is None:
+        return GripperParams()
+    if not isinstance(gripper, GripperParams):
+        raise SettingError(f"{where} must be a GripperParams or None (microgrip.params.load_toml reads one), got "
+                           f"{_show(gripper)}")
+    return gripper
+
+
+def _path(path, what: str, error: type[MicrogripError] = InputError) -> Path:
+    """``path`` (a str or os.PathLike naming a file) as a Path; anything else is one line."""
+    if isinstance(path, (str, os.PathLike)):
+        p = Path(path)
+        if isinstance(os.fspath(p), str):
+            return p
+    raise error(f"{what} must be a file name (a str or a pathlib.Path), got {_show(path)}")
 
 
 def angle_limit(gripper: GripperParams) -> float:
@@ -402,7 +423,7 @@ def _read_table(path: str | Path, what: str, numeric: Callable[[str], bool] | No
     a number (anywhere: a text column too) falls back to the string table, whose reading says
     which field and why.
     """
-    p = Path(path)
+    p = _path(path, what)
     try:
         st = p.stat()
     except FileNotFoundError:
@@ -546,7 +567,7 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
     while a rate too high is "lower it" when ``fix_rate`` is given); without ``fix_rate`` a rate
     that is too low suggests the time unit (milliseconds are the usual mistake).
     """
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     if n < MIN_SAMPLES:
         raise error(f"{where}: {n} sample(s); a record needs at least {MIN_SAMPLES}{fix_n}")
     if max_n is not None and n > max_n:
@@ -628,7 +649,7 @@ def check_signals(theta: np.ndarray | None, tau: np.ndarray | None, gripper: Gri
 
     ``advice`` ends the message (default: the unit each must be in).
     """
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     th_max, tau_max = angle_limit(g), torque_limit(g)
     if theta is not None:
         for j, name in enumerate(("theta2", "theta4")):
@@ -674,7 +695,7 @@ _UNIT_SUFFIX = re.compile(r"\s*[\(\[].*$")
 
 
 def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -> Record:
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     if not isinstance(data, pd.DataFrame):
         raise InputError(f"a record must be a pandas DataFrame with columns {', '.join(MEASURED_COLUMNS)}, "
                          f"got {type(data).__name__}")
@@ -759,7 +780,7 @@ def _timed_columns(path: str | Path, names: tuple[str, ...], units: str, what: s
 
 def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> TorqueRecord:
     """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     t, tau2, tau4 = _timed_columns(path, ("tau2", "tau4"), "s, N m, N m", "a torque file")
     tau = np.column_stack([tau2, tau4])
     check_signals(None, tau, g, where=str(path))
@@ -769,7 +790,7 @@ def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> T
 def read_dither(path: str | Path, *, gripper: GripperParams | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Read a safe-grip dither file (``microgrip design --controller safe-grip``): columns ``t``
     (s, strictly increasing) and ``tau2_dither`` (N m, within :func:`torque_limit`); returns both."""
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     t, dither = _timed_columns(path, ("tau2_dither",), "s, N m", "a dither file")
     check_signals(None, np.column_stack([dither, np.zeros_like(dither)]), g, where=str(path))
     return t, dither
@@ -811,6 +832,7 @@ def check_output(path: str | Path, inputs: Iterable[str | Path] = (), what: str 
     """``path`` as a Path if an output may be written there, else one :class:`SettingError` line:
     it is one of ``inputs`` (under any spelling, or through a link), a folder, not a regular file
     (a device, a pipe), under a regular file, in a missing or unwritable folder."""
+    path = _path(path, what, SettingError)
     if str(path) == "" or Path(path).name in ("", ".", ".."):
         raise SettingError(f"{what} {str(path)!r} is not a file name")
     path = Path(path)
@@ -864,7 +886,9 @@ def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[
     new file behind.
     """
     inputs = [i for i in inputs if i is not None]
-    paths = [check_output(Path(path), inputs, what) for _, path in outputs]
+    if not all(isinstance(o, tuple) and len(o) == 2 for o in outputs):
+        raise SettingError(f"write_all needs (object, path) pairs, got {_show(list(outputs))}")
+    paths = [check_output(path, inputs, what) for _, path in outputs]
     for i, a in enumerate(paths):
         for b in paths[:i]:
             if _same_file(a, b):
@@ -968,7 +992,7 @@ def check_folder(path: str | Path, *, what: str = "output folder", inputs: Itera
     """``path`` as a Path if it is, or can be created as, a folder for outputs; else one
     :class:`SettingError` line (it or a parent is a file, it is an input, its nearest existing
     parent is not writable). Nothing is created."""
-    p = Path(path)
+    p = _path(path, what, SettingError)
     if str(p) == "":
         raise SettingError(f"{what} '' is not a folder name")
     for inp in inputs:

@@ -297,3 +297,25 @@ def test_a_torque_record_built_by_hand_is_checked():
         with pytest.raises(InputError, match=needle):
             TorqueRecord(*args)
     assert TorqueRecord([0.0, 1.0], [[0.0, 1e-10]] * 2).tau.shape == (2, 2)
+
+
+def test_the_boundary_refuses_a_gripper_or_a_path_of_the_wrong_type(tmp_path):
+    # each was an AttributeError or a TypeError from pathlib deep inside
+    from microgrip.records import check_output, write_all
+
+    df = frame()
+    p = tmp_path / "r.csv"
+    df.to_csv(p, index=False)
+    for call in (lambda: record_from_frame(df, gripper="x"), lambda: read_record(p, gripper=5),
+                 lambda: read_torques(p, gripper={})):
+        with pytest.raises(SettingError, match="gripper must be a GripperParams"):
+            call()
+    for bad in (None, 3, b"r.csv", [str(p)]):
+        with pytest.raises(InputError, match="must be a file name"):
+            read_record(bad)
+        with pytest.raises(SettingError, match="must be a file name"):
+            check_output(bad)
+    with pytest.raises(SettingError, match=r"\(object, path\) pairs"):
+        write_all([df])
+    with pytest.raises(SettingError, match="must be a file name"):
+        write_csv(df, None)

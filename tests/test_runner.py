@@ -145,3 +145,15 @@ def test_an_angle_noise_beyond_the_jaws_reach_is_refused_before_any_work(data, n
     monkeypatch.setattr(estimators.calibration, "calibrate", never)
     with pytest.raises(SettingError, match=r"sigma_theta = 1 rad \(theta2\) is beyond the largest angle"):
         run(create(name, sigma_theta=(1.0, 1e-7)), data)
+
+
+def test_calibrate_and_select_refuse_what_is_not_a_record_or_a_gripper(data):
+    # an AttributeError deep inside before
+    from estimators.select import select_model
+
+    for call in (lambda: calibrate(data, "g"), lambda: select_model(data, "g")):
+        with pytest.raises(SettingError, match="gripper must be a GripperParams"):
+            call()
+    for call in (lambda: calibrate(data.to_frame()), lambda: select_model(data.to_frame())):
+        with pytest.raises(SettingError, match="needs a microgrip.records.Record"):
+            call()
