@@ -886,7 +886,7 @@ def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[
     new file behind.
     """
     inputs = [i for i in inputs if i is not None]
-    if not all(isinstance(o, tuple) and len(o) == 2 for o in outputs):
+    if not all(isinstance(o, (tuple, list)) and len(o) == 2 for o in outputs):
         raise SettingError(f"write_all needs (object, path) pairs, got {_show(list(outputs))}")
     paths = [check_output(path, inputs, what) for _, path in outputs]
     for i, a in enumerate(paths):
