@@ -604,6 +604,11 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams,
     if not (np.isfinite(d).all() and math.isfinite(span)):
         raise InputError(f"{where}: the time stamps are too large (|t| up to {float(np.max(np.abs(t))):.3g} s): "
                          "t must be in seconds")
+    resolution = float(np.spacing(np.max(np.abs(t))))  # what a float resolves at the stamps' magnitude
+    if span > 0 and resolution > 2 * TIME_JITTER * span / (n - 1):  # (rounding: half of it)
+        raise InputError(f"{where}: t reaches {float(np.max(np.abs(t))):.6g} s, where a float resolves only "
+                         f"{resolution:.2g} s, too coarse for the step of ~{span / (n - 1):.3g} s (the stamps jitter "
+                         "or repeat): subtract the start time (t - t[0]) before writing the record")
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
         if span == 0:

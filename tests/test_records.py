@@ -319,3 +319,13 @@ def test_the_boundary_refuses_a_gripper_or_a_path_of_the_wrong_type(tmp_path):
         write_all([df])
     with pytest.raises(SettingError, match="must be a file name"):
         write_csv(df, None)
+
+
+def test_time_stamps_too_large_for_their_step_say_so():
+    # 10 kHz stamps near 1e12 s (a float resolves 1.2e-4 s there): they repeat and jitter; the advice
+    # was "sort by t and drop duplicate rows" (or "resample"): the fix is to subtract the start
+    df = frame()
+    for t0 in (3e11, 1e12):
+        with pytest.raises(InputError, match=r"subtract the start time"):
+            record_from_frame(df.assign(t=df.t + t0))
+    assert record_from_frame(df.assign(t=df.t + 1.7e9)).dt == pytest.approx(1e-4, rel=1e-4)  # epoch seconds: fine
