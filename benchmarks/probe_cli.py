@@ -126,6 +126,12 @@ def make_workspace(ws: Path) -> Path:
     (ws / "utf16_nobom.csv").write_bytes(text.encode("utf-16-le"))
     (ws / "many_cols.csv").write_text(",".join(f"c{i}" for i in range(3000)) + "\n" + ",".join("1" * 3000) + "\n")
     (ws / "one_col.csv").write_text("t\n" + "\n".join(str(i / 1e4) for i in range(100)) + "\n")
+    rec.assign(t=rec.t.map(lambda v: f"{v:.3f}")).to_csv(ws / "t_3_decimals.csv", index=False)  # 10 kHz in ms digits
+    rec.assign(t=1.0).to_csv(ws / "t_constant.csv", index=False)
+    rec.to_csv(ws / "rec.csv.gz", index=False, compression="gzip")
+    (ws / "quoted_decimal_comma.csv").write_text(  # comma-separated, each number quoted with a decimal comma
+        lines[0] + "\n" + "\n".join(",".join(f'"{v.replace(".", ",")}"' for v in ln.split(",")) for ln in lines[1:])
+        + "\n")
     # torques
     tq = df[["t", "tau2", "tau4"]]
     tq.to_csv(ws / "tq.csv", index=False)
@@ -243,6 +249,8 @@ CASES: tuple[Case, ...] = (
        needle=("input",)),
     _c("simulate --out a FIFO", "out-path", *SIM, "--out", "fifo.csv", needle=("regular file",)),
     _c("simulate --out empty", "out-path", *SIM, "--out", "", needle=("file name",)),
+    _c("simulate --out a 304-byte name (refused before the work)", "out-path", *SIM, "--out", "x" * 300 + ".csv",
+       needle=("304 bytes",)),
     _c("estimate --out = input", "out-path", *EST, "--out", "rec.csv", needle=("input",)),
     _c("estimate --out = input (./ spelling)", "out-path", *EST, "--out", "./rec.csv", needle=("input",)),
     _c("estimate --out = input (via ..)", "out-path", *EST, "--out", "adir/../rec.csv", needle=("input",)),
@@ -379,6 +387,25 @@ CASES: tuple[Case, ...] = (
        needle=("twice",)),
     _c("estimate --method magic", "settings", "estimate", "rec.csv", "--method", "magic", "--out", "o.csv",
        needle=("magic",)),
+    _c("estimate --method ''", "settings", "estimate", "rec.csv", "--method", "", "--out", "o.csv",
+       needle=("unknown estimator",)),
+    _c("estimate --derivatives measured --method oe (ignored)", "settings", "estimate", "rec.csv", "--method", "oe",
+       "--derivatives", "measured", "--out", "o.csv", needle=("--derivatives", "regression")),
+    _c("estimate --sigma-theta 1 (rad beyond the jaws' reach)", "settings", "estimate", "rec.csv", "--method", "oe",
+       "--sigma-theta", "1,2", "--out", "o.csv", needle=("sigma_theta", "largest angle")),
+    _c("design --sigma-theta 1 (rad beyond the jaws' reach)", "settings", "design", "--c", "3e-5", "--k", "8e-4",
+       "--duration", "0.05", "--sigma-theta", "1", "--out", "d.csv", needle=("sigma_theta", "largest angle")),
+    _c("estimate --method iv --set window_s=1e300", "settings", "estimate", "rec.csv", "--method", "iv", "--set",
+       "window_s=1e300", "--out", "o.csv", needle=("window_s",)),
+    _c("estimate --method sinusoidal --set frequency=1e300", "settings", "estimate", "rec.csv", "--method",
+       "sinusoidal", "--set", "frequency=1e300", "--out", "o.csv", needle=("Nyquist",)),
+    _c("estimate --method static --set window_s=1e300 (no estimate on any row)", "settings", "estimate", "rec.csv",
+       "--method", "static", "--set", "window_s=1e300", "--out", "o.csv", expect=frozenset({3}),
+       needle=("no estimate",)),
+    _c("estimate --method kf --set q=1e300", "settings", "estimate", "rec.csv", "--method", "kf", "--set", "q=1e300",
+       "--out", "o.csv", expect=frozenset({3}), needle=("kf",)),
+    _c("estimate --preset paper --method oe (no paper settings: ignored)", "settings", "estimate", "rec.csv",
+       "--method", "oe", "--preset", "paper", "--out", "o.csv", needle=("--preset", "rls")),
     _c("estimate --preset paper --lam 0.9", "settings", "estimate", "rec.csv", "--method", "rls", "--preset",
        "paper", "--lam", "0.9", "--out", "o.csv"),
     # -- files and messages ------------------------------------------------------------------------
@@ -397,7 +424,9 @@ CASES: tuple[Case, ...] = (
                       ("decimal_comma.csv", ("decimal",)), ("extra_field.csv", ("fields",)), ("quote.csv", ()),
                       ("header_only.csv", ("no data",)), ("empty.csv", ("empty",)), ("comments.csv", ("empty",)),
                       ("binary.csv", ("text",)), ("latin1.csv", ("UTF-8",)), ("utf16_nobom.csv", ("text",)),
-                      ("many_cols.csv", ("missing",)), ("one_col.csv", ("missing",)))),
+                      ("many_cols.csv", ("missing",)), ("one_col.csv", ("missing",)),
+                      ("t_3_decimals.csv", ("too few digits",)), ("t_constant.csv", ("every row",)),
+                      ("rec.csv.gz", ("gzip",)), ("quoted_decimal_comma.csv", ("decimal comma",)))),
     _c("simulate --torque folder", "files", *SIM, "--torque", "adir", "--out", "o.csv", needle=("folder",),
        forbid=("no such file",)),
     _c("simulate --torque missing", "files", *SIM, "--torque", "missing.csv", "--out", "o.csv",
@@ -422,6 +451,8 @@ CASES: tuple[Case, ...] = (
        "--snr-db", "40", "--out", "ok2.csv", expect=OK, outputs=("ok2.csv",)),
     _c("simulate --torque tab-separated", "quiet-success", *SIM, "--torque", "tq_tab.csv", "--duration", "0.05",
        "--out", "ok3.csv", expect=OK, outputs=("ok3.csv",)),
+    _c("simulate at the highest rate (1e9 Hz)", "quiet-success", "simulate", "--duration", "1e-6", "--rate", "1e9",
+       "--quiet", "--out", "ok6.csv", expect=OK, outputs=("ok6.csv",)),
     _c("simulate --engine control", "quiet-success", "simulate", "--duration", "0.002", "--engine", "control",
        "--quiet", "--out", "ok4.csv", expect=OK, outputs=("ok4.csv",)),
     # -- a handful through the installed entry point --------------------------------------------------

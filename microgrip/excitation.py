@@ -67,7 +67,7 @@ import numpy as np
 import scipy.optimize
 
 from .dynamics import jacobian_core
-from .errors import InputError, SettingError, SolverError
+from .errors import SettingError, SolverError
 from .integrate import default_substeps, simulate_record
 from .kinematics import deformation_core, deformation_gp_core
 from .layout import GP_I2, GP_K2
@@ -857,9 +857,14 @@ def _fit_scale(tissue, g, limits, t, rate, base, dither, grip, *, s_start=1.0, i
     _, Y0 = run(0.0)
     if not ok(Y0):
         what = "the offset alone" if grip is None else "the safe grip alone (its set-point)"
-        j = int(np.argmax(np.any((Y0 < lo) | (Y0 > hi), axis=0)))
+        out = (Y0 < lo) | (Y0 > hi)
+        j = int(np.argmax(np.any(out, axis=0)))
+        i = int(np.argmax(out[:, j]))  # the first sample out: its bounds (the margin's, in the steady part)
+        margin = " (the limits less their margin, which the steady part keeps)" if steady[i] and (
+            lo[i, j] != lo_0[j] or hi[i, j] != hi_0[j]) else ""
         raise SettingError(f"design-excitation: no excitation can satisfy the limits: {what} takes {CHANNELS[j]} to "
-                           f"[{np.min(Y0[:, j]):.3g}, {np.max(Y0[:, j]):.3g}], outside [{lo_0[j]:.3g}, {hi_0[j]:.3g}]")
+                           f"[{np.min(Y0[:, j]):.3g}, {np.max(Y0[:, j]):.3g}], outside [{lo[i, j]:.3g}, "
+                           f"{hi[i, j]:.3g}]{margin} at t = {t[i]:.4g} s")
 
     def bound(Ys, s):
         slope = (Ys - Y0) / s
@@ -1445,6 +1450,8 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
     """
     from .controller import SafeGrip
 
+    if gripper is not None and not isinstance(gripper, GripperParams):
+        raise SettingError(f"design-excitation: gripper must be a GripperParams or None, got {show(gripper)}")
     g = gripper or GripperParams()
     limits = Limits() if limits is None else limits
     duration, rate = _check_settings(tissue, duration, rate, g, limits)
@@ -1467,6 +1474,9 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
                            "(drop --allow-tension)")
     sigma = default_sigma(tissue, duration, rate, g) if sigma_theta is None else \
         pair("design-excitation: sigma_theta", sigma_theta, "theta2, theta4 rad", positive=True)
+    if max(sigma) > angle_limit(g):
+        raise SettingError(f"design-excitation: sigma_theta = {max(sigma):g} rad is beyond the largest angle the jaws "
+                           f"reach ({angle_limit(g):.3g} rad): the angle noise's std is in rad (e.g. 1e-7)")
     t = _times(duration, rate)
     ramp = min(0.1, duration / 10.0) if ramp is None else number("design-excitation: ramp", ramp, nonneg=True,
                                                                    hi=duration / 2, unit="s")
@@ -1548,11 +1558,9 @@ def design_excitation(tissue: TissueModel, *, duration: float, rate: float = 10_
 
 def load_dither(path) -> Replay:
     """The dither that ``microgrip design-excitation --controller safe-grip`` writes (columns ``t``,
-    ``tau2_dither``) as a signal: ``SafeGrip(excitation=load_dither(path))``."""
-    from .records import read_table
+    ``tau2_dither``) as a signal: ``SafeGrip(excitation=load_dither(path))``. The file is checked
+    like every input (:func:`microgrip.records.read_dither`)."""
+    from .records import read_dither
 
-    df = read_table(path, "a dither file")
-    if "t" not in df.columns or "tau2_dither" not in df.columns:
-        raise InputError(f"{path}: a dither file needs columns t, tau2_dither (s, N m); it has "
-                         f"{', '.join(map(str, df.columns[:12]))}")
-    return Replay(tuple(df["t"].to_numpy(float).tolist()), tuple(df["tau2_dither"].to_numpy(float).tolist()))
+    t, dither = read_dither(path)
+    return Replay(tuple(t.tolist()), tuple(dither.tolist()))

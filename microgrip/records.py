@@ -46,7 +46,7 @@ import stat
 import tempfile
 import warnings
 from collections import Counter
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +57,7 @@ import pandas as pd
 
 from .errors import InputError, MicrogripError, SettingError
 from .params import GripperParams
+from .validation import show as _show
 
 __all__ = [
     "Record",
@@ -71,6 +72,7 @@ __all__ = [
     "record_from_frame",
     "read_record",
     "read_torques",
+    "read_dither",
     "read_table",
     "check_sampling",
     "n_samples",
@@ -82,6 +84,7 @@ __all__ = [
     "staged_folder",
     "write_all",
     "check_output",
+    "check_gripper",
     "angle_limit",
     "torque_limit",
     "min_rate",
@@ -103,6 +106,26 @@ MAX_SAMPLES = 10_000_001
 MAX_RATE = 1e9
 _DELIMITERS = ",;\t|"
 _WS = r"\s+"  # pandas' separator for runs of white space
+
+
+def check_gripper(gripper, where: str = "gripper") -> GripperParams:
+    """``gripper`` if it is a :class:`GripperParams`, the paper's for None; anything else is one
+    :class:`SettingError` line (not an AttributeError deep in a limit)."""
+    if gripper is None:
+        return GripperParams()
+    if not isinstance(gripper, GripperParams):
+        raise SettingError(f"{where} must be a GripperParams or None (microgrip.params.load_toml reads one), got "
+                           f"{_show(gripper)}")
+    return gripper
+
+
+def _path(path, what: str, error: type[MicrogripError] = InputError) -> Path:
+    """``path`` (a str or os.PathLike naming a file) as a Path; anything else is one line."""
+    if isinstance(path, (str, os.PathLike)):
+        p = Path(path)
+        if isinstance(os.fspath(p), str):
+            return p
+    raise error(f"{what} must be a file name (a str or a pathlib.Path), got {_show(path)}")
 
 
 def angle_limit(gripper: GripperParams) -> float:
@@ -132,6 +155,26 @@ def min_rate(gripper: GripperParams) -> float:
 def _frozen(a: np.ndarray) -> np.ndarray:
     a = np.ascontiguousarray(a, dtype=float)
     a.setflags(write=False)
+    return a
+
+
+_BY_READER = " (build records with read_record or record_from_frame, which check every column)"
+_BY_TORQUE_READER = " (read torque files with read_torques, which checks every column)"
+
+
+def _field(name: str, value, shape: tuple[int, ...] | None, unit: str = "s", *, finite: bool = True,
+           what: str = "Record", by: str = _BY_READER) -> np.ndarray:
+    """``value`` as a read-only float array of ``shape`` ((n,) when None), finite unless told."""
+    try:
+        a = _frozen(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what}: {name} must be numbers ({unit}), got {type(value).__name__} {_show(value)}"
+                         f"{by}") from None
+    if (a.ndim != 1) if shape is None else (a.shape != shape):
+        want = "(n,)" if shape is None else str(shape)
+        raise InputError(f"{what}: {name} must have shape {want}, got {a.shape}{by}")
+    if finite and not np.isfinite(a).all():
+        raise InputError(f"{what}: {name} holds NaN or infinite values ({unit}){by}")
     return a
 
 
@@ -174,11 +217,27 @@ class Record:
     attrs: Mapping = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        for name in ("t", "theta", "tau", "rates", "accelerations"):
+        # what the readers guarantee, checked again for a record built by hand (cheap: no copy of
+        # arrays that are already float and contiguous), so that a wrong one fails here in one line
+        # and not deep inside an estimator
+        t = _field("t", self.t, None)
+        n = t.shape[0]
+        if n < 2 or not np.all(np.diff(t) > 0):
+            raise InputError(f"Record: t must hold >= 2 strictly increasing times, s, got {n} sample(s)"
+                             f"{'' if n < 2 else ' not increasing'}{_BY_READER}")
+        object.__setattr__(self, "t", t)
+        for name, unit in (("theta", "rad"), ("tau", "N m"), ("rates", "rad/s"), ("accelerations", "rad/s^2")):
             v = getattr(self, name)
             if v is not None:
-                object.__setattr__(self, name, _frozen(v))
-        object.__setattr__(self, "truth", MappingProxyType({k: _frozen(v) for k, v in self.truth.items()}))
+                object.__setattr__(self, name, _field(name, v, (n, 2), unit))
+        if not (isinstance(self.dt, (int, float, np.integer, np.floating)) and not isinstance(self.dt, bool)
+                and math.isfinite(self.dt) and self.dt > 0):
+            raise InputError(f"Record: dt must be a finite number of s > 0, got {self.dt!r}{_BY_READER}")
+        object.__setattr__(self, "dt", float(self.dt))
+        if not isinstance(self.truth, Mapping) or not isinstance(self.attrs, Mapping):
+            raise InputError(f"Record: truth and attrs must be mappings{_BY_READER}")
+        truth = {k: _field(f"truth[{k!r}]", v, (n,), finite=False) for k, v in self.truth.items()}
+        object.__setattr__(self, "truth", MappingProxyType(truth))
         object.__setattr__(self, "attrs", MappingProxyType(dict(self.attrs)))
 
     def __repr__(self) -> str:
@@ -209,6 +268,8 @@ class Record:
 
     def window(self, start: int, stop: int) -> Record:
         """Samples ``start:stop`` as a record of their own."""
+        if not all(isinstance(i, (int, np.integer)) and not isinstance(i, bool) for i in (start, stop)):
+            raise SettingError(f"Record.window({_show(start)}, {_show(stop)}) needs two integer sample indices")
         if not (0 <= start < stop <= self.n) or stop - start < 2:
             raise SettingError(f"Record.window({start}, {stop}) must lie within 0..{self.n} and hold >= 2 samples")
         sl = slice(start, stop)
@@ -220,7 +281,10 @@ class Record:
     def with_theta(self, theta) -> Record:
         """The same record with other measured angles (n, 2) rad and no sensor columns or truth (a
         replica of the record: e.g. the same torques with another noise draw)."""
-        theta = np.asarray(theta, dtype=float)
+        try:
+            theta = np.asarray(theta, dtype=float)
+        except (TypeError, ValueError):
+            theta = np.full(0, np.nan)
         if theta.shape != self.theta.shape or not np.isfinite(theta).all():
             raise SettingError(f"Record.with_theta needs finite angles of shape {self.theta.shape} rad, got "
                                f"shape {theta.shape}")
@@ -229,7 +293,10 @@ class Record:
     def minus_offset(self, offset) -> Record:
         """The same record with a constant sensor offset (theta2, theta4) rad taken off the
         measured angles (:attr:`microgrip.calibrate.Calibration.sensor_offset`)."""
-        b = np.asarray(offset, dtype=float)
+        try:
+            b = np.asarray(offset, dtype=float)
+        except (TypeError, ValueError):
+            b = np.full(0, np.nan)
         if b.shape != (2,) or not np.isfinite(b).all():
             raise SettingError(f"Record.minus_offset needs two finite offsets (theta2, theta4) rad, got {offset!r}")
         return Record(self.t, self.theta - b[None, :], self.tau, self.dt, self.rates, self.accelerations,
@@ -256,8 +323,12 @@ class TorqueRecord:
     source: str = "<DataFrame>"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "t", _frozen(self.t))
-        object.__setattr__(self, "tau", _frozen(self.tau))
+        t = _field("t", self.t, None, what="TorqueRecord", by=_BY_TORQUE_READER)
+        if t.shape[0] < 2 or not np.all(np.diff(t) > 0):
+            raise InputError(f"TorqueRecord: t must hold >= 2 strictly increasing times, s{_BY_TORQUE_READER}")
+        object.__setattr__(self, "t", t)
+        object.__setattr__(self, "tau", _field("tau", self.tau, (t.shape[0], 2), "N m", what="TorqueRecord",
+                                               by=_BY_TORQUE_READER))
 
 
 # ------------------------------------------------------------------------------------ reading
@@ -269,6 +340,18 @@ def _show_delim(d: str) -> str:
     return f"{d!r} ({_DELIMITER_NAMES.get(d, 'delimiter')})"
 
 
+#: Files that are often given for a CSV file, by their first bytes: what they are, what to do.
+_BINARY_KINDS = (
+    (b"\x1f\x8b", "gzip-compressed data", "decompress it first (gunzip)"),
+    (b"BZh91AY&SY", "bzip2-compressed data", "decompress it first (bunzip2)"),
+    (b"\xfd7zXZ\x00", "xz-compressed data", "decompress it first (unxz)"),
+    (b"\x28\xb5\x2f\xfd", "zstd-compressed data", "decompress it first (unzstd)"),
+    (b"PK\x03\x04", "a ZIP archive (an .xlsx workbook is one)", "unzip it, or save the sheet as CSV"),
+    (b"\xd0\xcf\x11\xe0", "an Office document (an .xls workbook)", "save the sheet as CSV"),
+    (b"\x89HDF", "an HDF5 file", "write the record as CSV"),
+)
+
+
 def _decode(raw: bytes, p: Path, what: str) -> str:
     """The file's text: UTF-8 (with or without BOM), or UTF-16 with its BOM (Excel's "Unicode
     text"); anything else is one line saying what was found."""
@@ -278,6 +361,9 @@ def _decode(raw: bytes, p: Path, what: str) -> str:
         except UnicodeDecodeError:
             raise InputError(f"{p}: starts like UTF-16 text but is not valid UTF-16; save {what} as a UTF-8 "
                              "CSV file") from None
+    for magic, kind, fix in _BINARY_KINDS:
+        if raw.startswith(magic):
+            raise InputError(f"{p}: not a text file but {kind}; {fix} ({what} must be a UTF-8 CSV text file)")
     if b"\x00" in raw:
         raise InputError(f"{p}: not a text file (it holds NUL bytes; {what} must be a UTF-8 CSV text file)")
     try:
@@ -314,8 +400,30 @@ def _header_names(header: str, sep: str) -> list[str]:
         return [c.strip() for c in header.split(sep)]
 
 
-def _read_table(path: str | Path, what: str) -> tuple[pd.DataFrame, str]:
-    p = Path(path)
+def _first_line(text: str) -> str | None:
+    """The first line of ``text`` that is not blank or a comment (without building all lines)."""
+    pos = 0
+    while pos <= len(text):
+        end = text.find("\n", pos)
+        end = len(text) if end < 0 else end
+        line = text[pos:end]
+        if line.strip() and not line.lstrip().startswith("#"):
+            return line
+        pos = end + 1
+    return None
+
+
+def _read_table(path: str | Path, what: str, numeric: Callable[[str], bool] | None = None,
+                need: Sequence[str] = ()) -> tuple[pd.DataFrame, str]:
+    """The table in ``path`` as strings, and its delimiter.
+
+    With ``numeric`` (which stripped column names are kept) and every column of ``need`` in the
+    header, the table is first parsed as floats (exact, and a quarter of the memory of strings: a
+    record of 1e7 rows is ~3 GB of text) and only the kept columns returned; any field that is not
+    a number (anywhere: a text column too) falls back to the string table, whose reading says
+    which field and why.
+    """
+    p = _path(path, what)
     try:
         st = p.stat()
     except FileNotFoundError:
@@ -331,32 +439,51 @@ def _read_table(path: str | Path, what: str) -> tuple[pd.DataFrame, str]:
     except OSError as exc:
         raise InputError(f"{p}: cannot read {what} ({exc.strerror or exc})") from None
     text = _decode(raw, p, what)
-    text = text.replace("\r\n", "\n").replace("\r", "\n")
-    lines = [ln for ln in text.split("\n") if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    del raw
+    if "\r" in text:
+        text = text.replace("\r\n", "\n").replace("\r", "\n")
+    first = _first_line(text)
+    if first is None:
         raise InputError(f"{p}: the file is empty ({what} needs a header line and data rows)")
-    header = lines[0].split("#", 1)[0]
+    header = first.split("#", 1)[0]
     excel = _EXCEL_SEP.match(header.strip())
     if excel:  # Excel's "sep=;" line names the delimiter; it is not the header (not guessed past: refused)
         raise InputError(f"{p}: the first line {header.strip()!r} is Excel's delimiter hint, not a header; delete "
                          "that line so that the file starts with the column names")
+    markup = {"{": "JSON", "<": "HTML or XML (a download that failed?)"}.get(header.lstrip()[:1])
+    if markup:
+        raise InputError(f"{p}: this is {markup}, not CSV (its first line starts {header.strip()[:20]!r}); {what} "
+                         "is a CSV file whose first line names the columns")
     sep = _header_delimiter(header, p)
     names = _header_names(header, sep)
     counts = Counter(names)
     dup = sorted(c for c, k in counts.items() if k > 1 and c)
     if dup:
         raise InputError(f"{p}: column(s) {', '.join(dup[:5])} appear more than once; keep one of each")
-    try:
-        # the data is anybody's file: whatever pandas cannot parse is the file's problem, said in one line
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            df = pd.read_csv(io.StringIO(text), sep=sep, comment="#", skipinitialspace=True, dtype=str,
-                             keep_default_na=False, quoting=csv.QUOTE_MINIMAL, index_col=False,
-                             engine="c" if sep != _WS else "python")
-    except Exception as exc:  # noqa: BLE001  (pandas' parser errors have no common base class)
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        shown = _show_delim(" " if sep == _WS else sep)
-        raise InputError(f"{p}: not a readable CSV file with {shown} delimiters ({first})") from None
+    data = text.encode("utf-8")  # the parser's input as bytes: a str buffer takes 4 bytes a character
+    del text
+    options = dict(sep=sep, comment="#", skipinitialspace=True, keep_default_na=False, quoting=csv.QUOTE_MINIMAL,
+                   index_col=False, engine="c" if sep != _WS else "python", encoding="utf-8")
+    df = None
+    if numeric is not None and sep != _WS and all(c in names for c in need):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                # every column (usecols would let a row with an extra field through unseen)
+                df = pd.read_csv(io.BytesIO(data), dtype=float, **options)
+            df = df[[c for c in df.columns if numeric(str(c).strip())]]
+        except Exception:  # noqa: BLE001  (a field that is not a number, a short row: the string table says)
+            df = None
+    if df is None:
+        try:
+            # the data is anybody's file: whatever pandas cannot parse is the file's problem, said in one line
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                df = pd.read_csv(io.BytesIO(data), dtype=str, **options)
+        except Exception as exc:  # noqa: BLE001  (pandas' parser errors have no common base class)
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            shown = _show_delim(" " if sep == _WS else sep)
+            raise InputError(f"{p}: not a readable CSV file with {shown} delimiters ({first})") from None
     df.columns = [str(c).strip() for c in df.columns]
     if len(df) == 0:
         raise InputError(f"{p}: no data rows after the header ({what} needs samples)")
@@ -383,7 +510,7 @@ def _not_a_number(where: str, name: str, row: int, text: str, sep: str | None) -
         hint = " (an empty field: fill it, or drop the row)"
     elif text.strip('"').strip() == name:
         hint = " (a second header line: were two files joined? keep the first header only)"
-    elif _DECIMAL_COMMA.match(text) and sep != ",":
+    elif _DECIMAL_COMMA.match(text):  # (with comma delimiters, a quoted "0,5")
         hint = " (a decimal comma: write numbers with a decimal point, 0.5 not 0,5)"
     else:
         others = [d for d in (*_DELIMITERS, " ") if d in text and d != sep]
@@ -436,10 +563,11 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
     ``max_n``: :data:`MAX_SAMPLES` for what is to be simulated), a rate that resolves the jaws
     (:func:`min_rate`) and at most :data:`MAX_RATE`.
 
-    ``fix_n`` and ``fix_rate`` end the messages (what to change); without ``fix_rate`` a rate
+    ``fix_n`` and ``fix_rate`` end the messages (what to change; ``fix_rate`` about a rate too low,
+    while a rate too high is "lower it" when ``fix_rate`` is given); without ``fix_rate`` a rate
     that is too low suggests the time unit (milliseconds are the usual mistake).
     """
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     if n < MIN_SAMPLES:
         raise error(f"{where}: {n} sample(s); a record needs at least {MIN_SAMPLES}{fix_n}")
     if max_n is not None and n > max_n:
@@ -456,12 +584,17 @@ def check_sampling(n: int, rate: float, gripper: GripperParams | None = None, *,
         step = 1 / rate if rate > 0 else math.inf
         raise error(f"{where}: the sample rate {rate:.4g} Hz (step {step:.4g} s) cannot resolve the jaws' "
                     f"resonance at {need / 2:.4g} Hz: at least {need:.4g} Hz is needed{hint}")
-    if not rate <= MAX_RATE:
-        raise error(f"{where}: the sample rate {rate:.4g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
-                    f"Hz){fix_rate if fix_rate is not None else ': t must be in seconds'}")
+    # (a record sampled at exactly MAX_RATE gives a rate a few ulp above it from its time stamps)
+    if not rate <= MAX_RATE * (1 + 1e-9):
+        # (fix_rate says what to do about a rate too low: here the rate is to come down)
+        raise error(f"{where}: the sample rate {rate:.10g} Hz is beyond any gripper sensor (at most {MAX_RATE:.0e} "
+                    f"Hz){': t must be in seconds' if fix_rate is None else ': lower it'}")
 
 
-def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.ndarray, float]:
+def _time_axis(t: np.ndarray, where: str, gripper: GripperParams,
+               readings: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """The uniform grid of the time stamps ``t`` and its step; ``readings`` (n, m), the other
+    measured columns, tell a duplicated row from a time stamp repeated by rounding."""
     n = len(t)
     if n < MIN_SAMPLES:
         check_sampling(n, math.inf, gripper, where=where)
@@ -471,8 +604,26 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams) -> tuple[np.nd
     if not (np.isfinite(d).all() and math.isfinite(span)):
         raise InputError(f"{where}: the time stamps are too large (|t| up to {float(np.max(np.abs(t))):.3g} s): "
                          "t must be in seconds")
+    resolution = float(np.spacing(np.max(np.abs(t))))  # what a float resolves at the stamps' magnitude
+    if span > 0 and resolution > 2 * TIME_JITTER * span / (n - 1):  # (rounding: half of it)
+        raise InputError(f"{where}: t reaches {float(np.max(np.abs(t))):.6g} s, where a float resolves only "
+                         f"{resolution:.2g} s, too coarse for the step of ~{span / (n - 1):.3g} s (the stamps jitter "
+                         "or repeat): subtract the start time (t - t[0]) before writing the record")
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
+        if span == 0:
+            raise InputError(f"{where}: t is {t[0]:.9g} s on every row: the column t must hold each sample's time "
+                             "in seconds")
+        step = span / (n - 1)
+        if (d[i] == 0 and not np.any(d < 0) and float(np.min(d[d > 0])) > 1.5 * step
+                and (readings is None or not np.array_equal(readings[i], readings[i + 1]))):
+            # not a duplicated row: distinct samples whose stamps were printed with too few digits
+            # (the stamps advance by a quantum coarser than the step, and repeat in between)
+            repeats = int(np.count_nonzero(d == 0))
+            raise InputError(f"{where}: t = {t[i]:.9g} s repeats at rows {i + 1} and {i + 2} with different "
+                             f"readings ({repeats} repeated stamp(s) in all): the time stamps were written with too "
+                             f"few digits for the step of ~{step:.3g} s; write t with more digits (e.g. "
+                             "float_format='%.17g') or rebuild it as t0 + i / rate (do not drop these rows)")
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s; sort by t and drop duplicate rows")
     # the grid t0 + i dt through the first and last stamps, computed on t scaled to [0, 1] (no
@@ -503,7 +654,7 @@ def check_signals(theta: np.ndarray | None, tau: np.ndarray | None, gripper: Gri
 
     ``advice`` ends the message (default: the unit each must be in).
     """
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     th_max, tau_max = angle_limit(g), torque_limit(g)
     if theta is not None:
         for j, name in enumerate(("theta2", "theta4")):
@@ -549,7 +700,7 @@ _UNIT_SUFFIX = re.compile(r"\s*[\(\[].*$")
 
 
 def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -> Record:
-    g = gripper if gripper is not None else GripperParams()
+    g = check_gripper(gripper)
     if not isinstance(data, pd.DataFrame):
         raise InputError(f"a record must be a pandas DataFrame with columns {', '.join(MEASURED_COLUMNS)}, "
                          f"got {type(data).__name__}")
@@ -576,7 +727,7 @@ def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -
                          f"{', '.join(MEASURED_COLUMNS)} (s, rad, rad, N m, N m){hint}; it has "
                          f"{shown}{' ...' if len(cols) > 12 else ''}")
     vals = {c: _numeric(frame, c, source, sep) for c in MEASURED_COLUMNS}
-    t, dt = _time_axis(vals["t"], source, g)
+    t, dt = _time_axis(vals["t"], source, g, np.column_stack([vals[c] for c in MEASURED_COLUMNS[1:]]))
     theta = np.column_stack([vals["theta2"], vals["theta4"]])
     tau = np.column_stack([vals["tau2"], vals["tau4"]])
     check_signals(theta, tau, g, where=source)
@@ -598,32 +749,56 @@ def _record(data, gripper: GripperParams | None, source: str, sep: str | None) -
     return Record(t, theta, tau, dt, rates, accelerations, truth, source, attrs)
 
 
+def _record_column(name: str) -> bool:
+    """The columns a record reads: the measured ones, the sensors' derivatives, truth."""
+    return name in MEASURED_COLUMNS or name in DERIVATIVE_COLUMNS or (
+        name.endswith(TRUTH_SUFFIX) and len(name) > len(TRUTH_SUFFIX))
+
+
 def read_record(path: str | Path, *, gripper: GripperParams | None = None) -> Record:
     """Read and validate a measurement CSV file (see :func:`record_from_frame`)."""
-    df, sep = _read_table(path, "a measurement record")
+    df, sep = _read_table(path, "a measurement record", _record_column, MEASURED_COLUMNS)
     return _record(df, gripper, str(path), sep)
 
 
-def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> TorqueRecord:
-    """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
-    g = gripper if gripper is not None else GripperParams()
+def _timed_columns(path: str | Path, names: tuple[str, ...], units: str, what: str) -> tuple[np.ndarray, ...]:
+    """``t`` (s, >= 2 samples, strictly increasing) and the columns ``names`` of a CSV file, each
+    numeric and finite (one :class:`InputError` line otherwise)."""
     where = str(path)
-    df, sep = _read_table(path, "a torque file")
-    missing = [c for c in ("t", "tau2", "tau4") if c not in df.columns]
+    cols = ("t", *names)
+    df, sep = _read_table(path, what, lambda c: c in cols, cols)
+    missing = [c for c in cols if c not in df.columns]
     if missing:
-        raise InputError(f"{where}: missing column(s) {', '.join(missing)}; a torque file needs t, tau2, tau4 "
-                         f"(s, N m, N m); it has {', '.join(map(str, df.columns[:12]))}")
-    t, tau2, tau4 = (_numeric(df, c, where, sep) for c in ("t", "tau2", "tau4"))
+        raise InputError(f"{where}: missing column(s) {', '.join(missing)}; {what} needs {', '.join(cols)} "
+                         f"({units}); it has {', '.join(map(str, df.columns[:12]))}")
+    vals = tuple(_numeric(df, c, where, sep) for c in cols)
+    t = vals[0]
     if len(t) < 2:
-        raise InputError(f"{where}: a torque file needs at least 2 samples, got {len(t)}")
+        raise InputError(f"{where}: {what} needs at least 2 samples, got {len(t)}")
     d = np.diff(t)
     if np.any(d <= 0):
         i = int(np.argmax(d <= 0))
         raise InputError(f"{where}: the time axis must increase strictly: t = {t[i + 1]:.9g} s at row {i + 2} "
                          f"follows t = {t[i]:.9g} s")
+    return vals
+
+
+def read_torques(path: str | Path, *, gripper: GripperParams | None = None) -> TorqueRecord:
+    """Read a torque file with columns ``t`` (s, strictly increasing), ``tau2``, ``tau4`` (N m)."""
+    g = check_gripper(gripper)
+    t, tau2, tau4 = _timed_columns(path, ("tau2", "tau4"), "s, N m, N m", "a torque file")
     tau = np.column_stack([tau2, tau4])
-    check_signals(None, tau, g, where=where)
-    return TorqueRecord(t, tau, where)
+    check_signals(None, tau, g, where=str(path))
+    return TorqueRecord(t, tau, str(path))
+
+
+def read_dither(path: str | Path, *, gripper: GripperParams | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Read a safe-grip dither file (``microgrip design --controller safe-grip``): columns ``t``
+    (s, strictly increasing) and ``tau2_dither`` (N m, within :func:`torque_limit`); returns both."""
+    g = check_gripper(gripper)
+    t, dither = _timed_columns(path, ("tau2_dither",), "s, N m", "a dither file")
+    check_signals(None, np.column_stack([dither, np.zeros_like(dither)]), g, where=str(path))
+    return t, dither
 
 
 # ------------------------------------------------------------------------------------ writing
@@ -662,6 +837,7 @@ def check_output(path: str | Path, inputs: Iterable[str | Path] = (), what: str 
     """``path`` as a Path if an output may be written there, else one :class:`SettingError` line:
     it is one of ``inputs`` (under any spelling, or through a link), a folder, not a regular file
     (a device, a pipe), under a regular file, in a missing or unwritable folder."""
+    path = _path(path, what, SettingError)
     if str(path) == "" or Path(path).name in ("", ".", ".."):
         raise SettingError(f"{what} {str(path)!r} is not a file name")
     path = Path(path)
@@ -686,6 +862,15 @@ def check_output(path: str | Path, inputs: Iterable[str | Path] = (), what: str 
         raise SettingError(f"{what} {path}: the folder {parent} does not exist (create it first)")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise SettingError(f"{what} {path}: the folder {parent} is not writable")
+    try:  # known before the work, not at the rename after it
+        name_max = os.pathconf(parent, "PC_NAME_MAX")
+    except (OSError, ValueError, AttributeError):
+        name_max = 255
+    size = len(os.fsencode(path.name))
+    if size > name_max:
+        shown = path.name if len(path.name) <= 40 else path.name[:37] + "..."
+        raise SettingError(f"{what} {shown}: the file name is {size} bytes long, more than the {name_max} its folder "
+                           "allows: choose a shorter name")
     return path
 
 
@@ -706,7 +891,9 @@ def write_all(outputs: Sequence[tuple[object, str | Path]], *, inputs: Iterable[
     new file behind.
     """
     inputs = [i for i in inputs if i is not None]
-    paths = [check_output(Path(path), inputs, what) for _, path in outputs]
+    if not all(isinstance(o, (tuple, list)) and len(o) == 2 for o in outputs):
+        raise SettingError(f"write_all needs (object, path) pairs, got {_show(list(outputs))}")
+    paths = [check_output(path, inputs, what) for _, path in outputs]
     for i, a in enumerate(paths):
         for b in paths[:i]:
             if _same_file(a, b):
@@ -810,7 +997,7 @@ def check_folder(path: str | Path, *, what: str = "output folder", inputs: Itera
     """``path`` as a Path if it is, or can be created as, a folder for outputs; else one
     :class:`SettingError` line (it or a parent is a file, it is an input, its nearest existing
     parent is not writable). Nothing is created."""
-    p = Path(path)
+    p = _path(path, what, SettingError)
     if str(p) == "":
         raise SettingError(f"{what} '' is not a folder name")
     for inp in inputs:

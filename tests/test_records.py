@@ -212,3 +212,120 @@ def test_a_gripper_no_sensor_can_sample_is_refused(field, value):
     assert MAX_RESONANCE_HZ == MAX_RATE / 2  # a record samples at least twice the jaws' resonance
     with pytest.raises(SettingError, match=r"resonates at .* Hz.*check k\d and I\d"):
         GripperParams(**{field: value})
+
+
+def test_time_stamps_rounded_to_repeats_are_not_called_duplicate_rows(tmp_path):
+    # 10 kHz written with 3 decimals: every stamp repeats ten times, with different readings; the
+    # fix is more digits, never "drop duplicate rows" (which would throw the samples away)
+    df = frame()
+    p = tmp_path / "ms_digits.csv"
+    df.assign(t=df.t.map(lambda v: f"{v:.3f}")).to_csv(p, index=False)
+    with pytest.raises(InputError, match="too few digits") as exc:
+        read_record(p)
+    assert "drop duplicate" not in str(exc.value) and "do not drop" in str(exc.value)
+    # a truly duplicated row keeps its advice; a constant t says so
+    with pytest.raises(InputError, match="drop duplicate rows"):
+        record_from_frame(df.iloc[[*range(100), 99, *range(100, len(df))]])
+    with pytest.raises(InputError, match="every row"):
+        record_from_frame(df.assign(t=1.0))
+
+
+def test_a_record_at_the_highest_rate_reads_back():
+    from microgrip.records import MAX_RATE
+
+    rec = record_from_frame(frame(n=1001, rate=MAX_RATE))  # its stamps give 1/dt a few ulp above MAX_RATE
+    assert rec.rate == pytest.approx(MAX_RATE)
+    with pytest.raises(InputError, match="beyond any gripper sensor"):
+        record_from_frame(frame(n=1001, rate=1.001 * MAX_RATE))
+
+
+def test_a_record_built_by_hand_is_checked():
+    from microgrip.records import Record
+
+    rec = record_from_frame(frame())
+    t, th, tau = rec.t, rec.theta, rec.tau
+    for args, needle in (((t, th[:10], tau, rec.dt), r"theta must have shape \(400, 2\), got \(10, 2\)"),
+                         ((t, th[:, 0], tau, rec.dt), "theta must have shape"),
+                         ((t, th, tau * np.nan, rec.dt), "tau holds NaN"),
+                         ((["a"] * 400, th, tau, rec.dt), "t must be numbers"),
+                         ((t[::-1], th, tau, rec.dt), "strictly increasing"),
+                         ((t, th, tau, 0.0), "dt must be"), ((t, th, tau, float("nan")), "dt must be")):
+        with pytest.raises(InputError, match=needle) as exc:
+            Record(*args)
+        assert "record_from_frame" in str(exc.value)
+    with pytest.raises(SettingError, match="integer"):
+        rec.window(0.5, 10)
+    with pytest.raises(SettingError, match="two finite offsets"):
+        rec.minus_offset("ab")
+    with pytest.raises(SettingError, match="finite angles"):
+        rec.with_theta([["a", "b"]])
+    assert rec.window(np.int64(0), np.int64(10)).n == 10
+
+
+def test_numbers_read_exactly_with_or_without_other_text_columns(tmp_path):
+    # the reader parses an all-number file as floats (a quarter of the memory of strings) and
+    # falls back to strings when any field is text: both give the same, exact values
+    rng = np.random.default_rng(3)
+    df = frame(theta2=1e-5 * rng.standard_normal(400), tau2=1e-10 * rng.standard_normal(400), c_true=3e-5)
+    fast, slow = tmp_path / "fast.csv", tmp_path / "slow.csv"
+    df.to_csv(fast, index=False, float_format="%.17g")
+    df.assign(note="a label").to_csv(slow, index=False, float_format="%.17g")
+    a, b = read_record(fast), read_record(slow)
+    for x, y in ((a.theta, b.theta), (a.tau, b.tau), (a.t, b.t), (a.truth["c"], b.truth["c"])):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a.theta[:, 0], df.theta2.to_numpy())
+    assert set(a.truth) == set(b.truth) == {"c"}
+
+
+@pytest.mark.parametrize("content, needle", [
+    (b"\x1f\x8b\x08\x00\x00\x00", "gzip"), (b"PK\x03\x04\x14\x00", "ZIP archive"),
+    (b'{"t": {"0": 0.0}}', "JSON"), (b"<html><body>Not Found</body></html>\n", "HTML"),
+])
+def test_files_that_are_not_csv_are_named(tmp_path, content, needle):
+    p = tmp_path / "x.csv"
+    p.write_bytes(content)
+    with pytest.raises(InputError, match=needle):
+        read_record(p)
+
+
+def test_a_torque_record_built_by_hand_is_checked():
+    from microgrip.records import TorqueRecord
+
+    for args, needle in ((([0.0, 1.0], [[0.0, 0.0]]), r"tau must have shape \(2, 2\)"),
+                         (([1.0, 0.0], [[0.0, 0.0]] * 2), "strictly increasing"),
+                         (([0.0, 1.0], [[0.0, np.nan]] * 2), "NaN")):
+        with pytest.raises(InputError, match=needle):
+            TorqueRecord(*args)
+    assert TorqueRecord([0.0, 1.0], [[0.0, 1e-10]] * 2).tau.shape == (2, 2)
+
+
+def test_the_boundary_refuses_a_gripper_or_a_path_of_the_wrong_type(tmp_path):
+    # each was an AttributeError or a TypeError from pathlib deep inside
+    from microgrip.records import check_output, write_all
+
+    df = frame()
+    p = tmp_path / "r.csv"
+    df.to_csv(p, index=False)
+    for call in (lambda: record_from_frame(df, gripper="x"), lambda: read_record(p, gripper=5),
+                 lambda: read_torques(p, gripper={})):
+        with pytest.raises(SettingError, match="gripper must be a GripperParams"):
+            call()
+    for bad in (None, 3, b"r.csv", [str(p)]):
+        with pytest.raises(InputError, match="must be a file name"):
+            read_record(bad)
+        with pytest.raises(SettingError, match="must be a file name"):
+            check_output(bad)
+    with pytest.raises(SettingError, match=r"\(object, path\) pairs"):
+        write_all([df])
+    with pytest.raises(SettingError, match="must be a file name"):
+        write_csv(df, None)
+
+
+def test_time_stamps_too_large_for_their_step_say_so():
+    # 10 kHz stamps near 1e12 s (a float resolves 1.2e-4 s there): they repeat and jitter; the advice
+    # was "sort by t and drop duplicate rows" (or "resample"): the fix is to subtract the start
+    df = frame()
+    for t0 in (3e11, 1e12):
+        with pytest.raises(InputError, match=r"subtract the start time"):
+            record_from_frame(df.assign(t=df.t + t0))
+    assert record_from_frame(df.assign(t=df.t + 1.7e9)).dt == pytest.approx(1e-4, rel=1e-4)  # epoch seconds: fine

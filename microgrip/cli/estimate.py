@@ -103,6 +103,7 @@ def at_fit_bound(model: str, names, values, rel: float = 1e-3) -> dict[str, floa
 def run(args) -> int:
     import estimators
     from estimators.calibration import MISFIT, SHARE, WHITENESS, calibrate, correlated_share
+    from estimators.runner import check_settings
     from estimators.runner import run as run_estimator
 
     from .. import __version__
@@ -110,7 +111,7 @@ def run(args) -> int:
     from ..params import GripperParams, load_toml
     from ..records import check_output, read_record, write_all
 
-    method = args.method or DEFAULT_METHOD
+    method = DEFAULT_METHOD if args.method is None else args.method  # --method '' is a mistake, not the default
     estimators.get(method)  # an unknown method fails before any work
     settings = _settings(args, method)
     from ..tissue import MODELS
@@ -135,9 +136,17 @@ def run(args) -> int:
 
         if settings:
             raise SettingError("--preset paper fixes every setting: drop the other estimator options")
+        if method not in ("rls", "kf"):  # paper_estimator's others are the defaults: the preset would be ignored
+            raise SettingError(f"--preset paper holds the paper's settings of rls and kf; the method {method} has "
+                               "none (it would run with its defaults): drop --preset, or use --method rls or kf")
         est = paper_estimator(method)
     else:
         est = estimators.create(method, **settings)
+    if args.derivatives == "measured" and not isinstance(est, estimators.base.RegressionEstimator):
+        regression = ", ".join(n for n in estimators.available()
+                               if issubclass(estimators.get(n), estimators.base.RegressionEstimator))
+        raise SettingError(f"--derivatives measured: the method {method} fits the angles and uses no rates or "
+                           f"accelerations; drop --derivatives, or choose a regression method ({regression})")
     inputs = [p for p in (args.data, args.gripper) if p]
     sidecar = None
     if args.out:
@@ -147,6 +156,7 @@ def run(args) -> int:
             sidecar = Path(str(args.out) + ".json")
         check_output(sidecar, inputs, "--out's sidecar")
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
+    check_settings(est, gripper)  # before the work
     record = read_record(args.data, gripper=gripper)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold, model=model,
                     sensor_offset=args.sensor_offset)
@@ -165,6 +175,10 @@ def run(args) -> int:
     crlb = np.array([float(last.get(f"{p}_crlb", math.nan)) for p in names])
     est_cols = hist[list(names)].to_numpy()
     estimated = ~np.all(np.isnan(est_cols), axis=0)  # a parameter a method does not estimate is all-NaN
+    if not estimated.any():  # not one number: an answer line without values (kf q=1e300, static window_s=1e300)
+        raise NotIdentifiableError(f"{method} gave no estimate of {', '.join(names)} on {args.data} (NaN on every "
+                                   "row): its settings or the record leave it nothing to estimate; nothing written "
+                                   f"(the default method, {DEFAULT_METHOD}, is the robust reference)")
     if not np.all(np.isfinite(values[estimated])) or np.any(np.abs(values[estimated]) > 1e30):
         raise DivergedError(f"{method} diverged on {args.data}: its final estimate is not finite; nothing written "
                             "(the default method, oe, is the robust reference)")
