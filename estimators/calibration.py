@@ -38,8 +38,8 @@ from microgrip.records import Record, check_gripper
 from microgrip.tissue import model_class
 from microgrip.validation import choice
 
-__all__ = ["calibrate", "misfit", "correlated_share", "MISFIT", "WHITENESS", "SHARE", "OFFSET_CHI2", "OFFSET_SHIFT",
-           "SENSOR_OFFSET"]
+__all__ = ["calibrate", "misfit", "residual_inflation", "correlated_share", "MISFIT", "WHITENESS", "SHARE",
+           "OFFSET_CHI2", "OFFSET_SHIFT", "SENSOR_OFFSET"]
 
 #: Residuals of the calibration's fit more than this many times the record's model-free noise floor
 #: (on either angle) mean the model does not explain the record (see :func:`misfit`).
@@ -141,7 +141,7 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         best, white = fit, _whiteness(record, fit.residual)
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
-                       initial_cov=best.cov, initial_state=tuple(best.x0), model=model, how=how,
+                       initial_cov=best.cov, initial_crlb=best.crlb, initial_state=tuple(best.x0), model=model, how=how,
                        whiteness=white, sensor_offset=best.offset)
 
 
@@ -235,6 +235,28 @@ def _whiteness(record: Record, residual) -> tuple[float, float] | None:
             return None
         out.append(w)
     return (out[0], out[1])
+
+
+def residual_inflation(calibration: Calibration) -> np.ndarray | None:
+    """Per tissue parameter, the calibration fit's sigma over its white-noise bound,
+    ``sqrt(initial_cov / initial_crlb)`` on the diagonal (>= 1), when the fit's residuals are not
+    white (:attr:`~microgrip.calibrate.Calibration.whiteness` above :data:`WHITENESS` on either
+    angle); None when they are, or without a fit.
+
+    The fit's covariance is then the Newey-West sandwich of its scores: the record's noise is
+    coloured (a sensor's bandwidth, a low-passed readout) or the model leaves something out, and
+    the white-noise bound understates what any estimator that assumes white noise can reach. On a
+    2 s, 10 kHz record with AR(1) angle noise (coefficient 0.8) the sandwich was 2.5-2.9 times the
+    bound, and ``ekf`` and ``ukf``, whose sigma sat at the bound, were up to 5.7 of it off (``oe``
+    2.1 of its sandwich sigma). :func:`estimators.runner.run` floors every method's sigma at the
+    bound times this factor.
+    """
+    w, cov, crlb = calibration.whiteness, calibration.initial_cov, calibration.initial_crlb
+    if w is None or cov is None or crlb is None or not max(w) > WHITENESS:
+        return None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.sqrt(np.diag(cov) / np.diag(crlb))
+    return np.where(np.isfinite(r), np.fmax(r, 1.0), 1.0)
 
 
 def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | None:

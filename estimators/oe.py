@@ -686,24 +686,33 @@ def fit_output_error(record: Record, gripper: GripperParams | None = None, *, mo
         rms = float(np.sqrt(np.mean((s.fun.reshape(-1, 2) * np.asarray(sigma)) ** 2)))
         return refine and chi2 > 4.0 and rms > NOISE_FREE_FIT * signal
 
-    def offset_explains(s):
-        # a constant offset on the angle sensors, not a poor start, when the fit with the offsets
-        # reaches the noise (they enter linearly: a few simulations from here). The grid of starts
-        # cannot mend an offset: on a 2 s, 10 kHz record with one of 7 noise std on theta2 it took
-        # 450 simulations (80 s) and ended where it began
+    def with_offsets(s):
+        # the fit with a constant offset on each angle's reading, from ``s`` (they enter linearly:
+        # started at the residuals' means, their least-squares values with the rest held); None
+        # when it fails or does not reach the noise either
         nonlocal nfev
         if fit_offset or s is None:
-            return False
-        with_offset = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess, fine, True)
+            return None
+        prob_b = _Problem(record, g, cls, hold, sigma, nsub, fit_initial_state, x0_guess, fine, True)
         try:
-            # from the residuals' means: the offsets' least-squares values with the rest held
-            so = _lsq(with_offset, np.concatenate([s.x, s.fun.reshape(-1, 2).mean(axis=0)]), max_nfev)
+            so = _lsq(prob_b, np.concatenate([s.x, s.fun.reshape(-1, 2).mean(axis=0)]), max_nfev)
         except SolverError:
-            return False
+            return None
         nfev += so.nfev
-        return not poor(so)
+        return None if poor(so) else so
 
-    if fallback and poor(sol) and not offset_explains(sol):
+    # a poor fit that the offsets bring to the noise is restarted from there, not from the grid of
+    # starts: the grid cannot mend an offset (on a 2 s, 10 kHz record with one of 7 noise std on
+    # theta2 it took 450 simulations, 80 s, and ended where it began), and from the offsets' fit the
+    # plain one converges in a few (to the same point when the offsets are real; where they are not,
+    # it was the better search: a Zener window's fit stuck at k_e 2.9e-4 reached the truth so)
+    rescued = with_offsets(sol) if fallback and poor(sol) else None
+    if rescued is not None:
+        p2, s2 = solve(sigma, rescued.x[:-2], max_nfev)
+        nfev += s2.nfev if s2 is not None else 0
+        if s2 is not None and s2.cost < sol.cost:
+            prob, sol = p2, s2
+    elif fallback and poor(sol):
         best = sol
         delta = typical_compression(record, g) if cls.model == "hunt-crossley" else 1e-6
         for cand in _grid_starts(cls, start, delta):

@@ -311,19 +311,27 @@ def _add_bound(hist: pd.DataFrame, record: Record, gripper: GripperParams, calib
     from microgrip.tissue import model_class
 
     from .bounds import crlb_history
+    from .calibration import residual_inflation
 
     if model_class(calibration.model).param_names == names:
         crlb = crlb_history(record, gripper, calibration, index)
+        inflation = residual_inflation(calibration)
     else:
         crlb = np.full((len(index), len(names)), np.nan)
+        inflation = None
+    # residuals that are not white (coloured noise, a model error): the floor is the bound times the
+    # calibration fit's sandwich inflation, what a method that assumes white noise can reach
+    floor = crlb if inflation is None else crlb * inflation[None, :]
     floored = 0
     for j, p in enumerate(names):
         hist[f"{p}_crlb"] = crlb[:, j]
         std = hist[f"{p}_std"].to_numpy()
         with np.errstate(invalid="ignore"):
             # an infinite bound (the data so far cannot determine p) makes the std infinite too
-            low = ~np.isnan(crlb[:, j]) & (std < crlb[:, j])
+            low = ~np.isnan(floor[:, j]) & (std < floor[:, j])
         low &= np.isfinite(hist[p].to_numpy())
         floored += int(low.sum())
-        hist[f"{p}_std"] = np.where(low, crlb[:, j], std)
+        hist[f"{p}_std"] = np.where(low, floor[:, j], std)
     hist.attrs["floored"] = floored
+    if inflation is not None:
+        hist.attrs["floor_inflation"] = [float(v) for v in inflation]

@@ -51,6 +51,9 @@ class Calibration:
         A first estimate of the tissue parameters (SI), e.g. the output-error fit's.
     initial_cov : numpy.ndarray, optional
         Its covariance (SI units squared).
+    initial_crlb : numpy.ndarray, optional
+        Its Cramér-Rao bound (covariance, SI units squared) for white noise of ``sigma_theta``:
+        ``initial_cov`` over it is the fit's sandwich inflation (residuals that are not white).
     initial_state : tuple of float, optional
         The jaw state at the record's start that goes with ``initial`` (rad, rad/s, ...).
     model : str
@@ -73,6 +76,7 @@ class Calibration:
     rate: float
     initial: tuple[float, ...] | None = None
     initial_cov: np.ndarray | None = None
+    initial_crlb: np.ndarray | None = None
     initial_state: tuple[float, ...] | None = None
     model: str = "kelvin-voigt"
     how: Mapping[str, str] = field(default_factory=dict)
@@ -91,10 +95,11 @@ class Calibration:
         if self.initial_state is not None:
             object.__setattr__(self, "initial_state",
                                tuple(number("Calibration.initial_state", v) for v in self.initial_state))
-        if self.initial_cov is not None:
-            cov = np.array(self.initial_cov, dtype=float)
-            cov.setflags(write=False)
-            object.__setattr__(self, "initial_cov", cov)
+        for name in ("initial_cov", "initial_crlb"):
+            if getattr(self, name) is not None:
+                cov = np.array(getattr(self, name), dtype=float)
+                cov.setflags(write=False)
+                object.__setattr__(self, name, cov)
         object.__setattr__(self, "how", MappingProxyType(dict(self.how)))
         if self.whiteness is not None:
             w = tuple(number("Calibration.whiteness", v, nonneg=True) for v in self.whiteness)

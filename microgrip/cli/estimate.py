@@ -212,6 +212,7 @@ def run(args) -> int:
         "crlb": {p: float(v) for p, v in zip(names, crlb, strict=True)},
         "identifiable": {p: bool(e and p not in unknown) for p, e in zip(names, estimated, strict=True)},
         "floored_to_bound_rows": int(hist.attrs.get("floored", 0)),
+        "floor_inflation": hist.attrs.get("floor_inflation"),
     }
     fit_ratio = hist.attrs.get("residual_over_noise_floor")
     if fit_ratio is not None:
@@ -254,6 +255,11 @@ def run(args) -> int:
               "part of the record, most often the torque between samples (a continuous torque with content near "
               "the Nyquist frequency, which no hold rebuilds: sample faster, or hold the torque), else another "
               "tissue model (--model) or coloured sensor noise; the estimates and their bounds may be biased")
+    inflation = hist.attrs.get("floor_inflation")
+    if inflation is not None and max(inflation) > 1.05:
+        print("  the residuals are correlated: every method's +- is at least the bound times the calibration "
+              "fit's sandwich inflation (" + ", ".join(f"{p} {v:.2f}" for p, v in zip(names, inflation, strict=False))
+              + "), what an estimator that assumes white noise can reach")
     parts = []
     for p, v, sd, b, e in zip(names, values, stds, crlb, estimated, strict=True):
         if not e:
