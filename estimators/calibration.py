@@ -134,10 +134,9 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         ll = ", ".join(f"{h} {f.loglik - best.loglik:+.4g}" for h, f in fits.items())
         how["torque_hold"] = f"the best output-error fit of the angles (log-likelihood relative to the best: {ll})"
     white = _whiteness(record, best.residual)
-    fit = _sensor_offset(record, g, model, best, sensor_offset, how, testable=white is not None)
+    fit = _sensor_offset(record, g, model, best, sensor_offset, how, testable=white is not None,
+                         holds=fits if len(fits) > 1 else None, coarse=coarse)
     if fit is not best:  # refitted with the offsets: its own residuals
-        if len(fits) > 1:  # an offset left in the angles also skews the holds' likelihoods
-            fit = _offset_hold(record, g, model, fits, fit, coarse, how)
         best, white = fit, _whiteness(record, fit.residual)
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
@@ -145,11 +144,14 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
                        whiteness=white, sensor_offset=best.offset)
 
 
-def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str, how: dict, *, testable: bool):
+def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str, how: dict, *, testable: bool,
+                   holds: dict | None = None, coarse: int | None = None):
     """The hold's fit with the sensors' offsets fitted when ``mode`` and the fit's score test ask
     for it (``how['sensor_offset']`` says what was done), else ``best`` itself. ``testable``: the
     fit's residuals are a sensor's noise (:func:`_whiteness` is not None), not the integrator's
-    error on noise-free angles."""
+    error on noise-free angles. ``holds``: each candidate hold's fit (at the integrator's step
+    ``coarse``) when the hold was chosen among them; with the offsets fitted it is chosen again
+    (:func:`_offset_hold`)."""
     from .oe import fit_output_error
 
     test = best.offset_test
@@ -177,6 +179,8 @@ def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str
     except EstimationError as exc:
         how["sensor_offset"] = f"none: the fit with the offsets failed ({exc}); {said}"
         return best
+    if holds is not None:  # an offset left in the angles also skews the holds' likelihoods
+        fit = _offset_hold(record, g, model, holds, fit, coarse, how)
     how["sensor_offset"] = _fitted(fit, said)
     return fit
 
@@ -211,13 +215,11 @@ def _offset_hold(record: Record, g: GripperParams, model: str, fits: dict, fit, 
     if h == fit.hold:
         return fit
     try:  # the new winner at the fit's fine step, to convergence
-        won = fit_output_error(record, g, model=model, hold=h, start=again[h].params, start_state=again[h].x0,
-                               fit_offset=True, fallback=False)
+        return fit_output_error(record, g, model=model, hold=h, start=again[h].params, start_state=again[h].x0,
+                                fit_offset=True, fallback=False)
     except EstimationError as exc:
         how[f"fit_{h}_offset"] = str(exc)
         return fit
-    how["sensor_offset"] = _fitted(won, how["sensor_offset"].split(": ", 1)[1])
-    return won
 
 
 def _whiteness(record: Record, residual) -> tuple[float, float] | None:
