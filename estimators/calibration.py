@@ -118,6 +118,7 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
         if start is None:
             start, state = f.params, f.x0
     h = max(fits.values(), key=lambda f: f.loglik).hold if fits else None
+    compared = dict(fits)  # every hold at the same step, before the winner's refit
     if len(fits) > 1:  # the winner, at the fine step, to convergence (and the fallback if poor)
         try:
             fits[h] = fit_output_error(record, g, model=model, hold=h, start=fits[h].params, start_state=fits[h].x0)
@@ -139,9 +140,40 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     if fit is not best:  # refitted with the offsets: its own residuals
         best, white = fit, _whiteness(record, fit.residual)
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
+    # the holds' own uncertainty (with offsets fitted the first comparison was skewed: not used)
+    spread = _hold_std(compared, best, white) if len(compared) > 1 and best.offset is None else None
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
                        initial_cov=best.cov, initial_crlb=best.crlb, initial_state=tuple(best.x0), model=model, how=how,
-                       whiteness=white, sensor_offset=best.offset)
+                       whiteness=white, sensor_offset=best.offset, hold_std=spread)
+
+
+def _inflation(white, cov, crlb) -> np.ndarray | None:
+    """sqrt(diag(cov) / diag(crlb)) (>= 1) when ``white`` says the residuals are not white."""
+    if white is None or cov is None or crlb is None or not max(white) > WHITENESS:
+        return None
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.sqrt(np.diag(cov) / np.diag(crlb))
+    return np.where(np.isfinite(r), np.fmax(r, 1.0), 1.0)
+
+
+def _hold_std(compared: dict, best, white) -> tuple[float, ...]:
+    """Per tissue parameter, the root mean square of its move from the chosen hold's fit to each
+    other hold's, weighted by the holds' likelihoods (SI): what the choice of hold leaves open.
+    ``compared``: each hold's fit at the same integrator step. With white residuals the weights are
+    the likelihoods themselves, and a hold behind by tens (10 kHz) to thousands weighs nothing.
+    Coloured residuals overstate the likelihoods' gaps by about the sandwich inflation squared:
+    with AR(1) noise (0.8) the gaps were 40-90 in favour of the true 'cubic' on 8 of 9 records,
+    4-13 by an AR-whitened likelihood (inflation 2.5-2.9), and on the 9th 'linear' led by 2.3
+    (AR-whitened: 'cubic' by 0.2), with its c 5.6 of its inflated sigma off."""
+    infl = _inflation(white, best.cov, best.crlb)
+    scale = 1.0 if infl is None else float(np.mean(infl ** 2))
+    fits = list(compared.values())
+    ll = np.array([f.loglik for f in fits]) / scale
+    w = np.exp(ll - ll.max())
+    w /= w.sum()
+    ref = compared[best.hold].params
+    moves = np.array([f.params - ref for f in fits])
+    return tuple(float(v) for v in np.sqrt(w @ moves ** 2))
 
 
 def _sensor_offset(record: Record, g: GripperParams, model: str, best, mode: str, how: dict, *, testable: bool,
@@ -253,12 +285,7 @@ def residual_inflation(calibration: Calibration) -> np.ndarray | None:
     2.1 of its sandwich sigma). :func:`estimators.runner.run` floors every method's sigma at the
     bound times this factor.
     """
-    w, cov, crlb = calibration.whiteness, calibration.initial_cov, calibration.initial_crlb
-    if w is None or cov is None or crlb is None or not max(w) > WHITENESS:
-        return None
-    with np.errstate(invalid="ignore", divide="ignore"):
-        r = np.sqrt(np.diag(cov) / np.diag(crlb))
-    return np.where(np.isfinite(r), np.fmax(r, 1.0), 1.0)
+    return _inflation(calibration.whiteness, calibration.initial_cov, calibration.initial_crlb)
 
 
 def misfit(record: Record, calibration: Calibration) -> tuple[float, float] | None:

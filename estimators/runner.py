@@ -322,6 +322,10 @@ def _add_bound(hist: pd.DataFrame, record: Record, gripper: GripperParams, calib
     # residuals that are not white (coloured noise, a model error): the floor is the bound times the
     # calibration fit's sandwich inflation, what a method that assumes white noise can reach
     floor = crlb if inflation is None else crlb * inflation[None, :]
+    spread = calibration.hold_std
+    if spread is not None and len(spread) == len(names) and max(spread) > 0:
+        # and what the choice of torque hold leaves open (likelihood-weighted, see calibrate)
+        floor = np.hypot(floor, np.asarray(spread)[None, :])
     floored = 0
     for j, p in enumerate(names):
         hist[f"{p}_crlb"] = crlb[:, j]

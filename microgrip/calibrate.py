@@ -63,6 +63,10 @@ class Calibration:
     whiteness : (float, float), optional
         Whiteness of the fit's residuals on theta2, theta4 (:func:`whiteness`: 1 for white
         noise); None without a fit, or when the fit is at the integrator's own accuracy.
+    hold_std : tuple of float, optional
+        Per tissue parameter (SI), how far the other torque holds' fits lie from ``initial``,
+        weighted by their likelihoods (:func:`estimators.calibration.calibrate`): what the choice
+        of hold leaves uncertain. None when the hold was given or not compared.
     sensor_offset : (float, float), optional
         A constant offset of the theta2 and theta4 readings (rad, the reading minus the angle),
         fitted with the output-error fit when the record shows one
@@ -82,6 +86,7 @@ class Calibration:
     how: Mapping[str, str] = field(default_factory=dict)
     whiteness: tuple[float, float] | None = None
     sensor_offset: tuple[float, float] | None = None
+    hold_std: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         s = tuple(number("Calibration.sigma_theta", v, nonneg=True, unit="rad") for v in self.sigma_theta)
@@ -106,6 +111,9 @@ class Calibration:
             if len(w) != 2:
                 raise SettingError("Calibration.whiteness must be (theta2, theta4)")
             object.__setattr__(self, "whiteness", w)
+        if self.hold_std is not None:
+            object.__setattr__(self, "hold_std", tuple(number("Calibration.hold_std", v, nonneg=True)
+                                                       for v in self.hold_std))
         if self.sensor_offset is not None:
             b = tuple(number("Calibration.sensor_offset", v, unit="rad") for v in self.sensor_offset)
             if len(b) != 2:
@@ -122,6 +130,8 @@ class Calibration:
             out["residual_whiteness"] = list(self.whiteness)
         if self.sensor_offset is not None:
             out["sensor_offset_rad"] = list(self.sensor_offset)
+        if self.hold_std is not None:
+            out["hold_std"] = list(self.hold_std)
         return out
 
 

@@ -37,6 +37,12 @@ def _noisy(frame, phi, seed):
     return record_from_frame(df)
 
 
+@pytest.fixture(scope="module")
+def white(frame):
+    rec = _noisy(frame, 0.0, 7)
+    return rec, calibrate(rec)
+
+
 def test_coloured_noise_inflates_every_methods_floor_within_what_its_spectrum_allows(frame):
     rec = _noisy(frame, PHI, 7)
     cal = calibrate(rec)
@@ -56,12 +62,34 @@ def test_coloured_noise_inflates_every_methods_floor_within_what_its_spectrum_al
     assert ekf.attrs["floor_inflation"] == pytest.approx(list(infl))
 
 
-def test_white_noise_leaves_the_floor_at_the_bound(frame):
-    rec = _noisy(frame, 0.0, 7)
-    cal = calibrate(rec)
+def test_white_noise_leaves_the_floor_at_the_bound(white):
+    rec, cal = white
     assert residual_inflation(cal) is None
     ekf = run(estimators.create("ekf"), rec, calibration=cal)
     assert "floor_inflation" not in ekf.attrs
     last = ekf.iloc[-1]
     for p in ("c", "k"):  # the ekf's own sigma is below the bound here: it sits on it
         assert last[f"{p}_std"] == pytest.approx(last[f"{p}_crlb"], rel=0.05)
+
+
+def test_the_holds_weigh_by_their_likelihoods_and_their_spread_floors_every_sigma(white):
+    from dataclasses import replace
+
+    from estimators.calibration import _hold_std
+    from estimators.oe import fit_output_error
+
+    rec, cal = white
+    sd = np.sqrt(np.diag(cal.initial_cov))
+    # white noise at 10 kHz: the true 'cubic' ahead of 'linear' by tens, so the other holds weigh nothing
+    assert cal.hold == "cubic" and np.all(np.array(cal.hold_std) < 1e-3 * sd)
+    fits = {h: fit_output_error(rec, hold=h, start=cal.initial, start_state=cal.initial_state, fallback=False,
+                                max_nfev=20, nsub=1) for h in ("linear", "cubic")}
+    move = np.abs(fits["linear"].params - fits["cubic"].params)
+    tie = {h: replace(f, loglik=0.0) for h, f in fits.items()}  # two holds the record cannot tell apart
+    np.testing.assert_allclose(_hold_std(tie, tie["cubic"], None), move / math.sqrt(2), rtol=1e-12)
+    gap = {"linear": replace(fits["linear"], loglik=-60.0), "cubic": tie["cubic"]}
+    assert np.all(np.array(_hold_std(gap, gap["cubic"], None)) <= math.exp(-30) * move)
+    # the runner floors every method's sigma at it
+    wide = replace(cal, hold_std=(10 * sd[0], 0.0))
+    last = run(estimators.create("ekf"), rec, calibration=wide).iloc[-1]
+    assert last["c_std"] >= 10 * sd[0] and last["k_std"] == pytest.approx(last["k_crlb"], rel=0.05)
