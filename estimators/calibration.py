@@ -142,6 +142,13 @@ def calibrate(record: Record, gripper: GripperParams | None = None, *, hold: str
     how["initial"] = f"output-error fit ({best.nfev} simulations)"
     # the holds' own uncertainty (with offsets fitted the first comparison was skewed: not used)
     spread = _hold_std(compared, best, white) if len(compared) > 1 and best.offset is None else None
+    if spread is not None:
+        names = model_class(model).param_names
+        sd = np.sqrt(np.diag(best.cov))
+        open_ = [f"{p} {v:.2g}" for p, v, sdv in zip(names, spread, sd, strict=True) if v > 0.5 * sdv]
+        if open_:
+            how["torque_hold"] += ("; the holds are not told apart: their likelihood-weighted spread ("
+                                   + ", ".join(open_) + ") is added to every sigma")
     return Calibration(sigma_theta=best.sigma_theta, hold=best.hold, rate=record.rate, initial=tuple(best.params),
                        initial_cov=best.cov, initial_crlb=best.crlb, initial_state=tuple(best.x0), model=model, how=how,
                        whiteness=white, sensor_offset=best.offset, hold_std=spread)

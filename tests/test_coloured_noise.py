@@ -45,7 +45,7 @@ def white(frame):
 
 def test_coloured_noise_inflates_every_methods_floor_within_what_its_spectrum_allows(frame):
     rec = _noisy(frame, PHI, 7)
-    cal = calibrate(rec)
+    cal = calibrate(rec, hold="cubic")  # the simulator's smooth torque (the holds' choice: below)
     infl = residual_inflation(cal)
     assert infl is not None
     # the sandwich over the white bound is sqrt(S(f) / sigma^2) averaged over where the scores
