@@ -262,6 +262,13 @@ class StateEstimator(Estimator):
     def update(self, t: float, theta: np.ndarray, tau: np.ndarray) -> None:
         """Absorb one sample: time ``t`` (s), ``theta`` (2,) rad, ``tau`` (2,) N m."""
 
+    @property
+    def started(self) -> bool:
+        """Whether the read-out is the estimator's own: False while it still buffers the samples it
+        starts from (the augmented filters' ``init_window``), its read-out meanwhile its prior.
+        :func:`estimators.runner.run` refuses a record that ends before the start. True here."""
+        return True
+
     def run_batch(self, t: np.ndarray, theta: np.ndarray, tau: np.ndarray) -> BatchResult:
         """Absorb a whole record and return the history; must equal looping :meth:`update`."""
         n = len(t)

@@ -220,6 +220,12 @@ def run(estimator: Estimator, record: Record, gripper: GripperParams | None = No
             res = estimator.run_batch(*args)
         else:
             res, alarms = _run_detecting(estimator, args, detect, record.dt, guard)
+        if detect is None and isinstance(estimator, StateEstimator) and not estimator.started:
+            # its read-out is still the prior (for the augmented filters the calibration's fit,
+            # inflated): reported under the estimator's name it would pass for the filter's answer
+            raise SettingError(f"{attrs['estimator']} did not start within the record "
+                               f"({record.t[-1] - record.t[0]:.6g} s): its start-up window is longer; "
+                               "shorten it (init_window, s) or give a longer record")
     names = estimator.param_names
     hist = history_frame(t, names, res, attrs)
     if alarms is not None:

@@ -157,3 +157,35 @@ def test_calibrate_and_select_refuse_what_is_not_a_record_or_a_gripper(data):
     for call in (lambda: calibrate(data.to_frame()), lambda: select_model(data.to_frame())):
         with pytest.raises(SettingError, match="needs a microgrip.records.Record"):
             call()
+
+
+def test_a_filter_that_never_starts_within_the_record_is_refused(data):
+    # a 0.3 s record and a 0.5 s initial window: the read-out is still the prior at the end, which
+    # under the filter's name would pass for its answer
+    from estimators.augmented import AugmentedEKF
+    from estimators.calibration import Calibration
+
+    cal = Calibration(sigma_theta=(1e-7, 1e-7), hold="zoh", rate=1.0 / data.dt)
+    est = AugmentedEKF(init_window=0.5, w0=(3e-5, 8e-4))
+    assert run(est, data, calibration=cal, bound=False).shape[0] == data.n  # w0: started at once
+    with pytest.raises(SettingError, match=r"did not start within the record \(0\.3 s\).*init_window"):
+        run(AugmentedEKF(init_window=0.5), data, calibration=cal, bound=False)
+    h = run(AugmentedEKF(init_window=0.05), data, calibration=cal, bound=False)
+    assert np.isfinite(h[["c", "k"]].to_numpy()).all()
+
+
+class Buffering(Echo):
+    """A state estimator whose read-out stays its prior: the base class's ``started`` overridden."""
+
+    @property
+    def started(self):
+        return False
+
+
+def test_the_runner_asks_the_protocol_whether_the_estimator_started(data):
+    from estimators.calibration import Calibration
+
+    assert Echo().started  # the base class's default
+    cal = Calibration(sigma_theta=(1e-7, 1e-7), hold="zoh", rate=1.0 / data.dt)
+    with pytest.raises(SettingError, match="Buffering did not start"):
+        run(Buffering(), data, calibration=cal, bound=False)
