@@ -8,6 +8,7 @@ deviation, the record's Cramér-Rao bound and an identifiability verdict.
 from __future__ import annotations
 
 import math
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,9 @@ __all__ = ["add_parser", "run", "DEFAULT_METHOD", "IDENTIFIABLE_REL"]
 DEFAULT_METHOD = "oe"
 #: A parameter whose 1-sigma bound exceeds this fraction of its value is "not identifiable".
 IDENTIFIABLE_REL = 0.25
+#: Samples from which ``estimate`` says on stderr how long it will be silent: 2e5 samples (20 s at
+#: 10 kHz) took 27 s of CPU with oe (130 us per sample); with rls and its audit 420-600 us
+LONG_RECORD = 200_000
 _SHORTCUTS = {"lam": "lam", "p0": "p0", "q": "q", "r": "r", "sigma_theta": "sigma_theta"}
 
 
@@ -158,6 +162,10 @@ def run(args) -> int:
     gripper = load_toml(args.gripper)[0] if args.gripper else GripperParams()
     check_settings(est, gripper)  # before the work
     record = read_record(args.data, gripper=gripper)
+    if not args.quiet and record.n >= LONG_RECORD:  # nothing else is printed until the answer
+        print(f"microgrip estimate: {record.n} samples ({record.t[-1] - record.t[0]:.4g} s): the calibration's "
+              f"output-error fits and {method} take roughly 0.1-0.5 ms per sample on one core: "
+              f"{record.n * 1e-4 / 60:.2g}-{record.n * 5e-4 / 60:.2g} min", file=sys.stderr, flush=True)
     cal = calibrate(record, gripper, hold=None if args.torque_hold == "auto" else args.torque_hold, model=model,
                     sensor_offset=args.sensor_offset)
     detector = None
