@@ -636,9 +636,22 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams,
     dt = span / (n - 1)
     step = 1.0 / (n - 1)  # dt on the [0, 1] scale
     if dev[worst] > TIME_JITTER * step:
+        # a gap (rows missing) is named as such, in steps of the typical (median) spacing: the grid
+        # through the end stamps has a step stretched by the gap
+        d = np.diff(u)
+        typical = float(np.median(d))
+        j = int(np.argmax(d))
+        steps = d[j] / typical
+        regular = np.mean(np.abs(d - typical) > TIME_JITTER * typical) < 0.01  # not a jittered clock
+        if steps > 1.5 and abs(steps - round(steps)) < TIME_JITTER and regular:
+            raise InputError(
+                f"{where}: the time axis has a gap: t jumps from {t[j]:.9g} s (row {j + 1}) to {t[j + 1]:.9g} s "
+                f"(row {j + 2}), {d[j] / typical:.3g} steps of {typical * span:.6g} s: about "
+                f"{max(round(d[j] / typical) - 1, 1)} sample(s) missing; cut the record at the gap, or "
+                "resample onto a uniform grid first")
         raise InputError(
             f"{where}: the time axis is not uniformly sampled: t = {t[worst]:.9g} s at row {worst + 1} lies "
-            f"{dev[worst] / step:.2g} steps off the grid of step {dt:.6g} s (a gap or a jitter above "
+            f"{dev[worst] / step:.2g} steps off the grid of step {dt:.6g} s (jitter, or a change of rate, above "
             f"{TIME_JITTER:g} step); resample onto a uniform grid first")
     with np.errstate(all="ignore"):
         rate = 1.0 / dt

@@ -60,7 +60,11 @@ def test_rounded_time_stamps_are_accepted_and_regularised():
     (lambda d: d.assign(theta2=d.theta2.where(d.index != 17, np.nan)), "theta2 holds 1 NaN"),
     (lambda d: d.assign(theta4=d.theta4.where(d.index != 3, np.inf)), "theta4"),
     (lambda d: d.assign(t=d.t.where(d.index != 10, d.t[9])), "increase strictly"),
-    (lambda d: d.drop(index=[100, 101]).reset_index(drop=True), "not uniformly sampled"),
+    (lambda d: d.drop(index=[100, 101]).reset_index(drop=True), "has a gap: t jumps from"),
+    (lambda d: d.drop(index=[100, 101]).reset_index(drop=True), "3 steps of 0.0001 s: about 2 sample(s) missing"),
+    (lambda d: d.assign(t=d.t + 3e-5 * np.sin(np.arange(len(d)) ** 2)), "not uniformly sampled"),  # jitter: not a gap
+    (lambda d: d.assign(t=np.where(d.index < 200, d.index * 1e-4, 0.02 + (d.index - 200) * 1.2e-4)),
+     "(jitter, or a change of rate, above 0.1 step)"),
     (lambda d: d.assign(t=d.t * 1000), "divide it by 1e+03"),  # milliseconds
     (lambda d: d.assign(t=d.t * 1e6), "at least"),
     (lambda d: d.assign(theta2=d.theta2 * 1e6), "rad"),  # microradians
