@@ -374,7 +374,10 @@ class KalmanRLS(RegressionEstimator):
         estimated r restarts too, as at the start of a record (1 (N m)^2 until ``bandwidth + 1``
         residuals have arrived, module docstring): keeping the old estimate (~1e-27 against P0 =
         1e20) would make the first update's Joseph form cancel to a P of ~0 in every direction,
-        and the filter would stop learning."""
+        and the filter would stop learning. The price: the re-estimated r keeps the residuals of the
+        restart's transient (the estimate's error times the regressors), so it is conservative, up
+        to ~100x on a loaded grip (``tests/test_kalman.py``), never below the sensors' level. Offline
+        (:func:`estimators.runner.run`, ``Context.regression_noise``) r is the record's, fixed."""
         self._need_state()
         self._kf.P = np.eye(2)
         L = self._L

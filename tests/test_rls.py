@@ -284,8 +284,10 @@ def test_honest_covariance_is_the_newey_west_sandwich_for_lam_one():
         c = g[lag:].T @ g[:-lag]
         S += (1 - lag / (L + 1)) * (c + c.T)
     V = P @ (np.eye(2) / p0 + S) @ P
-    np.testing.assert_allclose(res.covariance[-1], V, rtol=1e-8)
-    np.testing.assert_allclose(est.covariance, V, rtol=1e-8)
+    # 1e-7: the recursion over 600 rows and numpy's batch sums round apart by ~1e-8 (1.02e-8 with
+    # numpy 2.4.6's matmul), the condition of P S P
+    np.testing.assert_allclose(res.covariance[-1], V, rtol=1e-7)
+    np.testing.assert_allclose(est.covariance, V, rtol=1e-7)
     assert np.linalg.eigvalsh(P @ (np.eye(2) / p0) @ P).max() < 1e-6 * np.linalg.eigvalsh(V).min()  # data-dominated
 
 
