@@ -108,6 +108,7 @@ def make_workspace(ws: Path) -> Path:
     (ws / "nan.csv").write_text(text.replace(lines[50], ",".join(["nan"] + lines[50].split(",")[1:])))
     rec.iloc[::-1].to_csv(ws / "unsorted.csv", index=False)
     rec.iloc[[*range(100), 99, *range(100, len(rec))]].to_csv(ws / "dup_rows.csv", index=False)
+    rec.drop(index=range(200, 205)).to_csv(ws / "gap.csv", index=False)
     rec.assign(t=rec.t * 1000).to_csv(ws / "ms.csv", index=False)
     rec.assign(theta2=np.degrees(rec.theta2) * 1e3).to_csv(ws / "degrees.csv", index=False)
     rec.assign(tau2=rec.tau2 * 1e10).to_csv(ws / "big_torque.csv", index=False)
@@ -395,6 +396,8 @@ CASES: tuple[Case, ...] = (
        "--sigma-theta", "1,2", "--out", "o.csv", needle=("sigma_theta", "largest angle")),
     _c("design --sigma-theta 1 (rad beyond the jaws' reach)", "settings", "design", "--c", "3e-5", "--k", "8e-4",
        "--duration", "0.05", "--sigma-theta", "1", "--out", "d.csv", needle=("sigma_theta", "largest angle")),
+    _c("estimate --method ekf --set init_window=1 (longer than the record)", "settings", "estimate", "rec.csv",
+       "--method", "ekf", "--set", "init_window=1", "--out", "o.csv", needle=("did not start", "init_window")),
     _c("estimate --method iv --set window_s=1e300", "settings", "estimate", "rec.csv", "--method", "iv", "--set",
        "window_s=1e300", "--out", "o.csv", needle=("window_s",)),
     _c("estimate --method sinusoidal --set frequency=1e300", "settings", "estimate", "rec.csv", "--method",
@@ -419,6 +422,7 @@ CASES: tuple[Case, ...] = (
          needle=need)
       for f, need in (("pipe_mixed.csv", ("delimiter",)), ("pipe_rows.csv", ("delimiter",)), ("nan.csv", ("NaN",)),
                       ("unsorted.csv", ("increase",)), ("dup_rows.csv", ("duplicate",)), ("ms.csv", ("milli",)),
+                      ("gap.csv", ("gap", "5 sample(s) missing")),
                       ("degrees.csv", ("rad",)), ("big_torque.csv", ("N m",)), ("five.csv", ("10",)),
                       ("renamed.csv", ("theta2",)), ("dup_col.csv", ("more than once",)),
                       ("decimal_comma.csv", ("decimal",)), ("extra_field.csv", ("fields",)), ("quote.csv", ()),
