@@ -924,6 +924,12 @@ SIGMA_POINTS = ("auto", "merwe", "simplex")
 #: where a parameter is not determined (a log std of 1 and more, e.g. k of a viscous sample) the
 #: simplex alone reported sigmas up to 70 times below the CRLB, where Merwe's stay above it.
 SIMPLEX_LOG_STD = 0.1
+#: Models whose ``points='auto'`` is Merwe's scheme throughout. Hunt-Crossley: with the simplex
+#: the UKF ran along the (k, b, n) ridge of k delta^n, 3.7-19 of its sigmas off (every one of 6
+#: random samples, open loop and digital grip, 2 s at 10 kHz, 40 dB, started at the calibration's
+#: fit), where Merwe's points stayed within 0.2 sigma of the output-error fit (stop-19 note). The
+#: Kelvin-Voigt grid above, and Zener, agree with either scheme.
+MERWE_MODELS = ("hunt-crossley",)
 
 
 def simplex_unit_points(n: int) -> np.ndarray:
@@ -969,7 +975,8 @@ class AugmentedUKF(_Augmented):
         7 points to propagate instead of 13 (Kelvin-Voigt). ``'auto'`` (default): the simplex
         for a predict where every log tissue parameter's std is at most
         :data:`SIMPLEX_LOG_STD`, Merwe's otherwise (where a parameter is poorly determined the
-        simplex's skewed points misjudge its spread).
+        simplex's skewed points misjudge its spread); Merwe's throughout for the models of
+        :data:`MERWE_MODELS` (Hunt-Crossley: the simplex left it up to 19 sigma off).
     alpha, beta, kappa : float
         Merwe sigma-point parameters. Defaults 1.0, 2.0, 0.0: the points sit sqrt(N) sigma from
         the mean, so they see the curvature in log c, and every covariance weight is >= 0 (the
@@ -1009,6 +1016,8 @@ class AugmentedUKF(_Augmented):
             return _K.SigmaPoints(*merwe, *merwe, 0.0)
         if s["points"] == "simplex":
             return _K.SigmaPoints(*simplex, *simplex, 0.0)
+        if s["model"] in MERWE_MODELS:
+            return _K.SigmaPoints(*merwe, *merwe, 0.0)
         return _K.SigmaPoints(*merwe, *simplex, SIMPLEX_LOG_STD ** 2)
 
 

@@ -164,3 +164,29 @@ def test_zener_filter_without_a_fit_in_its_calibration_starts_at_the_truth():
     noise = np.array([(df.theta2 - df.theta2_true).std(), (df.theta4 - df.theta4_true).std()])
     late = hist[["residual_1", "residual_2"]].to_numpy()[2000:]
     np.testing.assert_allclose(late.std(axis=0), noise, rtol=0.15)  # the filter follows the angles
+
+
+def test_the_hunt_crossley_ukf_agrees_with_the_output_error_fit():
+    # the simplex's points (points='auto' on a narrow start) ran along the k delta^n ridge: on this
+    # sample (2 s) k was 18 of its sigmas off (-8 %) with the sigma at the bound, on 0.5 s 5 of them;
+    # Merwe's stay with the fit
+    from microgrip.controller import OpenLoop
+    from microgrip.measure import Noise
+    from microgrip.records import record_from_frame
+    from microgrip.signals import Multisine
+    from microgrip.simulate import simulate
+    from microgrip.tissue import HuntCrossley
+
+    tis = HuntCrossley(k=4.07, b=4.13e4, n=1.509)
+    df = simulate(tis, OpenLoop(tau2=Multisine(5e-11, 2.0, 200.0, 8, offset=-1e-10, seed=0)), duration=0.5,
+                  rate=10_000.0, noise=Noise.angles(40, seed=300))
+    rec = record_from_frame(df[["t", "theta2", "theta4", "tau2", "tau4"]])
+    cal = calibrate(rec, model="hunt-crossley", hold="cubic")  # a continuous torque: the hold known
+    auto = run(create("ukf", model="hunt-crossley"), rec, calibration=cal, audit=False).iloc[-1]
+    merwe = run(create("ukf", model="hunt-crossley", points="merwe"), rec, calibration=cal, audit=False).iloc[-1]
+    simplex = run(create("ukf", model="hunt-crossley", points="simplex"), rec, calibration=cal, audit=False).iloc[-1]
+    for p, v in zip(("k", "b", "n"), cal.initial, strict=True):
+        assert auto[p] == merwe[p]
+        assert abs(auto[p] - v) < 0.5 * auto[f"{p}_std"], (p, auto[p], v)  # the record's ML fit
+        assert abs(auto[p] - getattr(tis, p)) < 3 * auto[f"{p}_std"]
+    assert abs(simplex["k"] - cal.initial[0]) > 3 * simplex["k_std"]  # what 'auto' was: why it is not
