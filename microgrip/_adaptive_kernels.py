@@ -29,13 +29,22 @@ _jit = cached_jit()
 #: forgetting factor, ki floor, ki cap (N m/(rad s)), sigmas of the bound, residual-variance time (s),
 #: warm-up (s) before the first estimate is used, covariance inflation (residual correlation), relative
 #: floor of the box's half-width; a creeping sample's settle time (s) and compression-loop time (s),
-#: the longest creep lag of the th4 loop (s); the batch-means block of the reported sigmas (s)
+#: the longest creep lag of the th4 loop (s); the batch-means block of the reported sigmas (s); the
+#: largest relative reported sigma of a long-window estimator the law may switch to
 (AP_F, AP_BUDGET, AP_DSHARE, AP_UGRIP, AP_WC, AP_KPR, AP_RISE, AP_DRISE, AP_START, AP_CONF, AP_LAM, AP_KIMIN,
- AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR, AP_SETTLE, AP_UTIME, AP_LAGMAX, AP_BLOCK) = range(22)
-N_AP = 22
+ AP_KIMAX, AP_NSIG, AP_TAUE, AP_WARM, AP_KAPPA, AP_FLOOR, AP_SETTLE, AP_UTIME, AP_LAGMAX, AP_BLOCK,
+ AP_SELREL) = range(23)
+N_AP = 23
 #: the per-sample outputs of the loop (columns of ``a_out``)
-(A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI, A_LAG) = range(12)
-N_A = 12
+(A_TH4REF, A_FREF, A_UREF, A_BOUND, A_GAIN, A_CHAT, A_KHAT, A_CSTD, A_KSTD, A_FHAT, A_KI, A_LAG, A_WIN) = range(13)
+N_A = 13
+#: the scalar state of one online estimator (a row of ``es``): rows taken, rows in the block in progress,
+#: the weights of all rows and of the block in progress, complete blocks (forgetting included), the
+#: estimate (c, k), its least-squares variances (inflated), its reported sigmas, the noise's share of
+#: the c regressor's energy, whether it has an estimate, its force at its row's time (N)
+(ES_ROWS, ES_NIN, ES_WALL, ES_WPART, ES_NB, ES_W0, ES_W1, ES_P00, ES_P11, ES_SD0, ES_SD1, ES_SH0, ES_HAVE,
+ ES_FHAT) = range(14)
+N_ES = 14
 #: a stiffness (N/m) or damping (N s/m) this large is rigid for the jaws: an unknown sample's bound
 RIGID = 1e3
 #: prior sigmas of c (N s/m) and k (N/m) around 0: far above any sample this gripper can hold
@@ -102,20 +111,149 @@ def dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, tl, wf, h, gp, s):
 
 
 @_jit
-def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, fz, ap, exc, amp, freq, kern, kd, noise,
-                       x_out, c_out, tau_out, a_out, ws):
+def select_estimator(es, n_est, rel_max):
+    """The estimator the law uses: of those with an estimate, the one whose reported (batch-means)
+    sigmas are the smallest relative to its estimate, max(sigma_c / |c_hat|, sigma_k / |k_hat|) (inf
+    where either sigma is inf); the first (the short window) on a tie, -1 before any estimate."""
+    best, r_best = -1, math.inf
+    for e in range(n_est):
+        if es[e, ES_HAVE] == 0.0:
+            continue
+        w0, w1 = es[e, ES_W0], es[e, ES_W1]
+        r = math.inf
+        if w0 != 0.0 and w1 != 0.0:
+            r = max(es[e, ES_SD0] / abs(w0), es[e, ES_SD1] / abs(w1))
+        if best < 0 or (r < r_best and r <= rel_max):
+            best, r_best = e, r
+    return best
+
+
+@_jit
+def estimator_row(ring, nk, kern, kd, gp, v2, v4, lam, alpha, kappa, warm, blk, lam_b, A, N, v, zb, sb, es):
+    """One row of one online estimator (bias-compensated least squares of eqs 7-8, its batch means
+    and its sigmas; see :func:`adaptive_grip_loop`), from the last ``nk`` samples of ``ring``
+    (measured th2, th4 and the torque a low-pass sees) and its Savitzky-Golay ``kern`` (3, nk),
+    ``kd`` its inner products; v2, v4 the angles' noise variances (rad^2). Updates the estimator's
+    arrays (A, N: normal equations and noise moments per joint, v: residual variance per joint,
+    zb, sb: the batch means, es: its scalars, ``ES_*``) in place."""
+    off = ring.shape[0] - nk
+    sm0 = sm1 = sm2 = r0 = r1 = a0 = a1 = 0.0
+    for i in range(nk):
+        q = ring[off + i]
+        sm0 += kern[0, i] * q[0]
+        sm1 += kern[0, i] * q[1]
+        sm2 += kern[0, i] * q[2]
+        r0 += kern[1, i] * q[0]
+        r1 += kern[1, i] * q[1]
+        a0 += kern[2, i] * q[0]
+        a1 += kern[2, i] * q[1]
+    u, s2, s4 = deformation_gp_core(sm0, sm1, gp)
+    ud = s2 * r0 - s4 * r1
+    y = (gp[GP_I2] * a0 + gp[GP_C2] * r0 + gp[GP_K2] * sm0 - sm2, gp[GP_I4] * a1 + gp[GP_C4] * r1
+         + gp[GP_K4] * sm1)
+    ph = ((-s2 * ud, -s2 * u), (s4 * ud, s4 * u))
+    w0, w1 = es[ES_W0], es[ES_W1]
+    if es[ES_HAVE] != 0.0:
+        es[ES_FHAT] = w0 * ud + w1 * u  # at the row's time, M samples back
+    # the noise moments of this row (linearised kinematics): E[phi_n phi_n^T], E[phi_n y_n]
+    sv = s2 * s2 * v2 + s4 * s4 * v4
+    e_dd, e_du, e_uu = sv * kd[1], sv * kd[3], sv * kd[0]
+    e_d1 = s2 * v2 * (gp[GP_I2] * kd[5] + gp[GP_C2] * kd[1] + gp[GP_K2] * kd[3])
+    e_u1 = s2 * v2 * (gp[GP_I2] * kd[4] + gp[GP_C2] * kd[3] + gp[GP_K2] * kd[0])
+    e_d2 = -s4 * v4 * (gp[GP_I4] * kd[5] + gp[GP_C4] * kd[1] + gp[GP_K4] * kd[3])
+    e_u2 = -s4 * v4 * (gp[GP_I4] * kd[4] + gp[GP_C4] * kd[3] + gp[GP_K4] * kd[0])
+    nm = ((s2 * s2, -s2 * e_d1, -s2 * e_u1), (s4 * s4, s4 * e_d2, s4 * e_u2))
+    for j in range(2):
+        N[j, 0] = lam * N[j, 0] + nm[j][0] * e_dd
+        N[j, 1] = lam * N[j, 1] + nm[j][0] * e_du
+        N[j, 2] = lam * N[j, 2] + nm[j][0] * e_uu
+        N[j, 3] = lam * N[j, 3] + nm[j][1]
+        N[j, 4] = lam * N[j, 4] + nm[j][2]
+    es[ES_WALL] = lam * es[ES_WALL] + 1.0
+    es[ES_WPART] = lam * es[ES_WPART] + 1.0
+    rows = es[ES_ROWS]
+    for j in range(2):
+        e = y[j] - ph[j][0] * w0 - ph[j][1] * w1
+        v[j] = e * e if rows == 0.0 else v[j] + alpha * (e * e - v[j])
+        o = 5 * j
+        zb[o] = lam * zb[o] + ph[j][0] * y[j] - nm[j][1]
+        zb[o + 1] = lam * zb[o + 1] + ph[j][1] * y[j] - nm[j][2]
+        zb[o + 2] = lam * zb[o + 2] + ph[j][0] * ph[j][0] - nm[j][0] * e_dd
+        zb[o + 3] = lam * zb[o + 3] + ph[j][0] * ph[j][1] - nm[j][0] * e_du
+        zb[o + 4] = lam * zb[o + 4] + ph[j][1] * ph[j][1] - nm[j][0] * e_uu
+        A[j, 0] = lam * A[j, 0] + ph[j][0] * ph[j][0]
+        A[j, 1] = lam * A[j, 1] + ph[j][0] * ph[j][1]
+        A[j, 2] = lam * A[j, 2] + ph[j][1] * ph[j][1]
+        A[j, 3] = lam * A[j, 3] + ph[j][0] * y[j]
+        A[j, 4] = lam * A[j, 4] + ph[j][1] * y[j]
+    rows += 1.0
+    es[ES_ROWS] = rows
+    es[ES_NIN] += 1.0
+    if es[ES_NIN] >= blk:
+        for a in range(10):
+            for b in range(10):
+                sb[a, b] = lam_b * sb[a, b] + zb[a] * zb[b]
+            zb[a] = 0.0
+        es[ES_NB] = lam_b * es[ES_NB] + 1.0
+        es[ES_NIN] = 0.0
+        es[ES_WPART] = 0.0
+    if rows >= warm and v[0] > 0.0 and v[1] > 0.0:
+        # the compensation never removes more than (1 - KEEP) of a regressor's energy (where the
+        # noise is most of it the parameter is then poorly determined, not negative-definite);
+        # a weak prior (PRIOR_C, PRIOR_K around 0) keeps the 2 x 2 system solvable
+        q00 = _keep(A[0, 0], N[0, 0]) / v[0] + _keep(A[1, 0], N[1, 0]) / v[1] + 1.0 / (PRIOR_C * PRIOR_C)
+        q01 = (A[0, 1] - N[0, 1]) / v[0] + (A[1, 1] - N[1, 1]) / v[1]
+        q11 = _keep(A[0, 2], N[0, 2]) / v[0] + _keep(A[1, 2], N[1, 2]) / v[1] + 1.0 / (PRIOR_K * PRIOR_K)
+        b0 = (A[0, 3] - N[0, 3]) / v[0] + (A[1, 3] - N[1, 3]) / v[1]
+        b1 = (A[0, 4] - N[0, 4]) / v[0] + (A[1, 4] - N[1, 4]) / v[1]
+        if q00 > 0.0 and q11 > 0.0:
+            d0 = math.sqrt(q00)
+            d1 = math.sqrt(q11)
+            rho = q01 / (d0 * d1)
+            den = 1.0 - rho * rho
+            if den > 1e-12:
+                w0 = (b0 / d0 - rho * b1 / d1) / den / d0
+                w1 = (b1 / d1 - rho * b0 / d0) / den / d1
+                es[ES_W0] = w0
+                es[ES_W1] = w1
+                es[ES_P00] = kappa / (q00 * den)
+                es[ES_P11] = kappa / (q11 * den)
+                # d w / d(relative error of the noise moments) = Q^-1 (N w - N_b), all in the
+                # normal equations' units (the compensation's own uncertainty, see COMP_REL)
+                n00 = N[0, 0] / v[0] + N[1, 0] / v[1]
+                n01 = N[0, 1] / v[0] + N[1, 1] / v[1]
+                n11 = N[0, 2] / v[0] + N[1, 2] / v[1]
+                r0 = n00 * w0 + n01 * w1 - (N[0, 3] / v[0] + N[1, 3] / v[1])
+                r1 = n01 * w0 + n11 * w1 - (N[0, 4] / v[0] + N[1, 4] / v[1])
+                e0 = abs((r0 / d0 - rho * r1 / d1) / den / d0)
+                e1 = abs((r1 / d1 - rho * r0 / d0) / den / d1)
+                sh0 = n00 / (A[0, 0] / v[0] + A[1, 0] / v[1])
+                es[ES_SH0] = sh0
+                es[ES_HAVE] = 1.0
+                sd0, sd1 = _reported_sigma(sb, es[ES_NB], es[ES_WALL], es[ES_WPART], w0, w1, v, q00, q01, q11, 1.0,
+                                           e0, e1, sh0)
+                es[ES_SD0] = sd0
+                es[ES_SD1] = sd1
+
+
+@_jit
+def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, fz, ap, exc, amp, freq, kern, kd, nks,
+                       wins, noise, x_out, c_out, tau_out, a_out, ws):
     """The estimate-aware digital safe grip around the gripper, sample by sample.
 
     As :func:`microgrip._compiled.digital_safe_grip_loop` (same plant step, same safe-grip law on
     the measured angles), with at each sample, before the law: the reference force and dither gain
     from the current estimate and its bound, the PI gains scheduled on the bound; after it: the
-    sample (measured angles, held torque) enters a ring of ``2 M + 1`` samples and the row centred
-    M samples back (the regressors' smoothing ``kern`` (3, 2 M + 1): value, rate, acceleration) updates
-    the least squares, bias-compensated: the moments the angle noise puts into the regressors (``kd``:
-    the kernels' inner products K00, K11, K22, K01, K02, K12; the noise variance of each angle from
-    its fourth differences, 70 sigma^2 for white noise) are subtracted from the normal equations, so
-    the errors-in-variables attenuation of c (which the derived rates carry) is removed to first
-    order. ``exc`` is the dither at full amplitude (tones ``amp`` N m at ``freq`` Hz).
+    sample (measured angles, held torque) enters a ring of the longest ``2 M + 1`` samples and, for
+    each online estimator e (one per smoothing window ``wins[e]`` s), the row centred M_e samples
+    back (its regressors' smoothing ``kern[e, :, :nks[e]]`` (3, 2 M_e + 1): value, rate,
+    acceleration) updates its least squares, bias-compensated: the moments the angle noise puts into
+    the regressors (``kd[e]``: the kernels' inner products K00, K11, K22, K01, K02, K12; the noise
+    variance of each angle from its fourth differences, 70 sigma^2 for white noise) are subtracted
+    from the normal equations, so the errors-in-variables attenuation of c (which the derived rates
+    carry) is removed to first order. The law uses, at each sample, the estimator
+    :func:`select_estimator` picks (column ``A_WIN``: its window, s). ``exc`` is the dither at full
+    amplitude (tones ``amp`` N m at ``freq`` Hz).
     Returns (status, failed interval or -1).
     """
     n = t.shape[0]
@@ -128,8 +266,11 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     z, f, fd = c0[0], c0[1], c0[2]
     it = 0
     n_t = t_switch.shape[0]
-    nk = kern.shape[1]
-    ring = np.zeros((nk, 3))
+    n_est = kern.shape[0]
+    nkmax = 0
+    for e in range(n_est):
+        nkmax = max(nkmax, nks[e])
+    ring = np.zeros((nkmax, 3))
     _, s2_n, s4_n = deformation_gp_core(0.0, 0.0, gp)
     s = 0.5 * (s2_n + s4_n)
     wf = cp[CP_WF]
@@ -137,30 +278,28 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     lam = ap[AP_LAM]
     alpha = min(1.0, h / ap[AP_TAUE])
     nsig = ap[AP_NSIG]
-    # normal equations per joint: a00, a01, a11, b0, b1; residual variance per joint
-    A = np.zeros((2, 5))
-    N = np.zeros((2, 5))
-    v = np.zeros(2)
+    # per estimator: normal equations per joint (a00, a01, a11, b0, b1), their noise moments, the
+    # residual variance per joint, the batch means (per block the compensated sums (phi_c y, phi_k y,
+    # phi_c^2, phi_c phi_k, phi_k^2) of each joint, zb; the sum of their outer products over the
+    # complete blocks, sb) and its scalars (ES_*)
+    A = np.zeros((n_est, 2, 5))
+    N = np.zeros((n_est, 2, 5))
+    v = np.zeros((n_est, 2))
+    zb = np.zeros((n_est, 10))
+    sb = np.zeros((n_est, 10, 10))
+    es = np.zeros((n_est, N_ES))
+    for e in range(n_est):
+        es[e, ES_P00] = math.inf
+        es[e, ES_P11] = math.inf
+        es[e, ES_SD0] = math.inf
+        es[e, ES_SD1] = math.inf
+        es[e, ES_FHAT] = math.nan
     nv = np.zeros(2)  # sums of squared fourth differences of the measured angles
     n_d4 = 0
     hist = np.zeros((5, 2))
-    rows = 0
-    warm = int(math.ceil(ap[AP_WARM] / h))
-    w0, w1 = 0.0, 0.0
-    p00, p11 = math.inf, math.inf  # least-squares covariance (diagonal), inflated
-    sd0, sd1 = math.inf, math.inf  # the reported sigmas: batch means and the compensation's own
-    # batch means: per block the compensated sums (phi_c y, phi_k y, phi_c^2, phi_c phi_k, phi_k^2) of
-    # each joint (zb), the sum of their outer products over the complete blocks (sb); the weights
-    # of all rows and of the block in progress (forgetting included)
-    zb = np.zeros(10)
-    sb = np.zeros((10, 10))
-    blk = max(1, int(round(ap[AP_BLOCK] / h)))
+    warm = float(math.ceil(ap[AP_WARM] / h))
+    blk = float(max(1, int(round(ap[AP_BLOCK] / h))))
     lam_b = lam ** blk
-    n_in = 0
-    w_all, w_part, nb = 0.0, 0.0, 0.0
-    sh0 = 0.0  # the noise's share of the c regressor's energy
-    e0, e1 = 0.0, 0.0  # the estimate's change per unit relative error of the noise moments
-    have = False
     fref, gain = 0.0, 0.0
     tau_prev = 0.0
     e_l = 0.0  # the creep lag's state (rad)
@@ -190,8 +329,12 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
                 d4 = hist[4, j] - 4.0 * hist[3, j] + 6.0 * hist[2, j] - 4.0 * hist[1, j] + hist[0, j]
                 nv[j] += d4 * d4
             n_d4 += 1
-        # --- the law's settings from the estimate and its bound -----------------------------
+        # --- the law's settings from the selected estimate and its bound --------------------
+        sel = select_estimator(es, n_est, ap[AP_SELREL])
+        have = sel >= 0
+        w0, w1, p00, p11 = 0.0, 0.0, math.inf, math.inf
         if have:
+            w0, w1, p00, p11 = es[sel, ES_W0], es[sel, ES_W1], es[sel, ES_P00], es[sel, ES_P11]
             # the box on the (inflated) least-squares sigma: on the reported one (batch means) a
             # creeping sample's k stays too uncertain to be trusted within seconds, the grip stuck at
             # its gentle start (measured: 0.27 F on c/k = 2-5 s samples, not settled at 3 s)
@@ -253,112 +396,32 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         a_out[k, A_GAIN] = gain
         a_out[k, A_CHAT] = w0 if have else math.nan
         a_out[k, A_KHAT] = w1 if have else math.nan
-        a_out[k, A_CSTD] = sd0 if have else math.nan
-        a_out[k, A_KSTD] = sd1 if have else math.nan
+        a_out[k, A_CSTD] = es[sel, ES_SD0] if have else math.nan
+        a_out[k, A_KSTD] = es[sel, ES_SD1] if have else math.nan
         a_out[k, A_KI] = ki
         a_out[k, A_LAG] = tl
-        a_out[k, A_FHAT] = math.nan
-        # --- the estimator: this sample into the ring, the row M samples back ----------------------
+        a_out[k, A_WIN] = wins[sel] if have else math.nan
+        # --- the estimators: this sample into the ring, each one's row M_e samples back -----------
         taubar = tau if k == 0 else 0.5 * (tau_prev + tau)  # what a low-pass sees of the held torque
         tau_prev = tau
-        for i in range(nk - 1):
+        for i in range(nkmax - 1):
             ring[i, 0] = ring[i + 1, 0]
             ring[i, 1] = ring[i + 1, 1]
             ring[i, 2] = ring[i + 1, 2]
-        ring[nk - 1, 0] = th2m
-        ring[nk - 1, 1] = th4m
-        ring[nk - 1, 2] = taubar
-        if k >= nk - 1:
-            sm0 = sm1 = sm2 = r0 = r1 = a0 = a1 = 0.0
-            for i in range(nk):
-                sm0 += kern[0, i] * ring[i, 0]
-                sm1 += kern[0, i] * ring[i, 1]
-                sm2 += kern[0, i] * ring[i, 2]
-                r0 += kern[1, i] * ring[i, 0]
-                r1 += kern[1, i] * ring[i, 1]
-                a0 += kern[2, i] * ring[i, 0]
-                a1 += kern[2, i] * ring[i, 1]
-            u, s2, s4 = deformation_gp_core(sm0, sm1, gp)
-            ud = s2 * r0 - s4 * r1
-            y = (gp[GP_I2] * a0 + gp[GP_C2] * r0 + gp[GP_K2] * sm0 - sm2, gp[GP_I4] * a1 + gp[GP_C4] * r1
-                 + gp[GP_K4] * sm1)
-            ph = ((-s2 * ud, -s2 * u), (s4 * ud, s4 * u))
-            if have:
-                a_out[k, A_FHAT] = w0 * ud + w1 * u  # at the row's time, M samples back
-            # the noise moments of this row (linearised kinematics): E[phi_n phi_n^T], E[phi_n y_n]
-            v2 = nv[0] / (70.0 * n_d4)
-            v4 = nv[1] / (70.0 * n_d4)
-            sv = s2 * s2 * v2 + s4 * s4 * v4
-            e_dd, e_du, e_uu = sv * kd[1], sv * kd[3], sv * kd[0]
-            e_d1 = s2 * v2 * (gp[GP_I2] * kd[5] + gp[GP_C2] * kd[1] + gp[GP_K2] * kd[3])
-            e_u1 = s2 * v2 * (gp[GP_I2] * kd[4] + gp[GP_C2] * kd[3] + gp[GP_K2] * kd[0])
-            e_d2 = -s4 * v4 * (gp[GP_I4] * kd[5] + gp[GP_C4] * kd[1] + gp[GP_K4] * kd[3])
-            e_u2 = -s4 * v4 * (gp[GP_I4] * kd[4] + gp[GP_C4] * kd[3] + gp[GP_K4] * kd[0])
-            nm = ((s2 * s2, -s2 * e_d1, -s2 * e_u1), (s4 * s4, s4 * e_d2, s4 * e_u2))
-            for j in range(2):
-                N[j, 0] = lam * N[j, 0] + nm[j][0] * e_dd
-                N[j, 1] = lam * N[j, 1] + nm[j][0] * e_du
-                N[j, 2] = lam * N[j, 2] + nm[j][0] * e_uu
-                N[j, 3] = lam * N[j, 3] + nm[j][1]
-                N[j, 4] = lam * N[j, 4] + nm[j][2]
-            w_all = lam * w_all + 1.0
-            w_part = lam * w_part + 1.0
-            for j in range(2):
-                e = y[j] - ph[j][0] * w0 - ph[j][1] * w1
-                v[j] = e * e if rows == 0 else v[j] + alpha * (e * e - v[j])
-                o = 5 * j
-                zb[o] = lam * zb[o] + ph[j][0] * y[j] - nm[j][1]
-                zb[o + 1] = lam * zb[o + 1] + ph[j][1] * y[j] - nm[j][2]
-                zb[o + 2] = lam * zb[o + 2] + ph[j][0] * ph[j][0] - nm[j][0] * e_dd
-                zb[o + 3] = lam * zb[o + 3] + ph[j][0] * ph[j][1] - nm[j][0] * e_du
-                zb[o + 4] = lam * zb[o + 4] + ph[j][1] * ph[j][1] - nm[j][0] * e_uu
-                A[j, 0] = lam * A[j, 0] + ph[j][0] * ph[j][0]
-                A[j, 1] = lam * A[j, 1] + ph[j][0] * ph[j][1]
-                A[j, 2] = lam * A[j, 2] + ph[j][1] * ph[j][1]
-                A[j, 3] = lam * A[j, 3] + ph[j][0] * y[j]
-                A[j, 4] = lam * A[j, 4] + ph[j][1] * y[j]
-            rows += 1
-            n_in += 1
-            if n_in == blk:
-                for a in range(10):
-                    for b in range(10):
-                        sb[a, b] = lam_b * sb[a, b] + zb[a] * zb[b]
-                    zb[a] = 0.0
-                nb = lam_b * nb + 1.0
-                n_in = 0
-                w_part = 0.0
-            if rows >= warm and v[0] > 0.0 and v[1] > 0.0:
-                # the compensation never removes more than (1 - KEEP) of a regressor's energy (where the
-                # noise is most of it the parameter is then poorly determined, not negative-definite);
-                # a weak prior (PRIOR_C, PRIOR_K around 0) keeps the 2 x 2 system solvable
-                q00 = _keep(A[0, 0], N[0, 0]) / v[0] + _keep(A[1, 0], N[1, 0]) / v[1] + 1.0 / (PRIOR_C * PRIOR_C)
-                q01 = (A[0, 1] - N[0, 1]) / v[0] + (A[1, 1] - N[1, 1]) / v[1]
-                q11 = _keep(A[0, 2], N[0, 2]) / v[0] + _keep(A[1, 2], N[1, 2]) / v[1] + 1.0 / (PRIOR_K * PRIOR_K)
-                b0 = (A[0, 3] - N[0, 3]) / v[0] + (A[1, 3] - N[1, 3]) / v[1]
-                b1 = (A[0, 4] - N[0, 4]) / v[0] + (A[1, 4] - N[1, 4]) / v[1]
-                if q00 > 0.0 and q11 > 0.0:
-                    d0 = math.sqrt(q00)
-                    d1 = math.sqrt(q11)
-                    rho = q01 / (d0 * d1)
-                    den = 1.0 - rho * rho
-                    if den > 1e-12:
-                        w0 = (b0 / d0 - rho * b1 / d1) / den / d0
-                        w1 = (b1 / d1 - rho * b0 / d0) / den / d1
-                        p00 = ap[AP_KAPPA] / (q00 * den)
-                        p11 = ap[AP_KAPPA] / (q11 * den)
-                        # d w / d(relative error of the noise moments) = Q^-1 (N w - N_b), all in the
-                        # normal equations' units (the compensation's own uncertainty, see COMP_REL)
-                        n00 = N[0, 0] / v[0] + N[1, 0] / v[1]
-                        n01 = N[0, 1] / v[0] + N[1, 1] / v[1]
-                        n11 = N[0, 2] / v[0] + N[1, 2] / v[1]
-                        r0 = n00 * w0 + n01 * w1 - (N[0, 3] / v[0] + N[1, 3] / v[1])
-                        r1 = n01 * w0 + n11 * w1 - (N[0, 4] / v[0] + N[1, 4] / v[1])
-                        e0 = abs((r0 / d0 - rho * r1 / d1) / den / d0)
-                        e1 = abs((r1 / d1 - rho * r0 / d0) / den / d1)
-                        sh0 = n00 / (A[0, 0] / v[0] + A[1, 0] / v[1])
-                        have = True
-                        sd0, sd1 = _reported_sigma(sb, nb, w_all, w_part, w0, w1, v, q00, q01, q11, 1.0, e0, e1,
-                                                   sh0)
+        ring[nkmax - 1, 0] = th2m
+        ring[nkmax - 1, 1] = th4m
+        ring[nkmax - 1, 2] = taubar
+        # force_hat at the row's time of the estimator the law used at this sample (NaN before)
+        a_out[k, A_FHAT] = math.nan
+        v2 = nv[0] / (70.0 * n_d4) if n_d4 > 0 else 0.0
+        v4 = nv[1] / (70.0 * n_d4) if n_d4 > 0 else 0.0
+        for e in range(n_est):
+            if k >= nks[e] - 1:
+                es[e, ES_FHAT] = math.nan
+                estimator_row(ring, nks[e], kern[e], kd[e], gp, v2, v4, lam, alpha, ap[AP_KAPPA], warm, blk, lam_b,
+                              A[e], N[e], v[e], zb[e], sb[e], es[e])
+                if e == sel:
+                    a_out[k, A_FHAT] = es[e, ES_FHAT]
         if k == n - 1:
             break
         st = interval(x, tau, 0.0, k, t, h, nsub, model_id, P, SC, t_switch, it, gp, ys, tp, S, ws)

@@ -45,9 +45,10 @@ ESTIMATORS = ("rls",)
 #: and where the compensation is at its floor, i.e. where the angle noise is ~all of the damping
 #: regressor's energy), the estimate's force at the row's time (N; the regression lags the smoothing
 #: window's half, ``Differentiator(window).margin`` samples) and the scheduled integral gain
-#: (N m/(rad s)) and the th4 loop's creep lag (s; 0: none).
+#: (N m/(rad s)), the th4 loop's creep lag (s; 0: none) and the smoothing window of the online
+#: estimator whose estimate the law used at that row (s; NaN before the first; see ``long_window``).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",
-                    "k_std", "force_hat", "ki", "creep_lag")
+                    "k_std", "force_hat", "ki", "creep_lag", "est_window")
 
 
 def _default_dither() -> Signal:
@@ -220,6 +221,8 @@ class AdaptiveGrip:
     compression_time: float = 0.15
     lag_max: float = 0.0
     window: float = 0.005
+    long_window: float | None = None
+    select_rel: float = 1.0
     block_time: float = 0.05
     estimator: str = "rls"
     dt: float | None = None
@@ -237,6 +240,7 @@ class AdaptiveGrip:
         for name, unit in (("u_grip", "m"), ("crossover", "rad/s"), ("ki_max", "N m/(rad s)"),
                            ("ref_rise", "s"), ("dither_rise", "s"), ("n_sigma", ""), ("confidence", ""),
                            ("residual_time", "s"), ("warmup", "s"), ("window", "s"), ("block_time", "s"),
+                           ("select_rel", ""),
                            ("compression_time", "s"), ("inflation", ""), ("tracking_time", "s"),
                            ("tau_max", "N m"), ("guard_gain", "N m/m"), ("filter_frequency", "rad/s")):
             number(f"{o}.{name}", getattr(self, name), positive=True, unit=unit)
@@ -253,9 +257,19 @@ class AdaptiveGrip:
         choice(f"{o}.estimator", self.estimator, ESTIMATORS)
         if self.dt is not None:
             number(f"{o}.dt", self.dt, positive=True, unit="s")
+        if self.long_window is not None:
+            number(f"{o}.long_window", self.long_window, positive=True, unit="s")
+            if not self.long_window > self.window:
+                raise SettingError(f"{o}.long_window ({self.long_window:g} s) must be longer than window "
+                                   f"({self.window:g} s), or None for one estimator")
         if not isinstance(self.dither, Signal):
             raise SettingError(f"{o}.dither must be a Signal (Sine or Multisine), got {self.dither!r}")
         dither_tones(self.dither)
+
+    @property
+    def windows(self) -> tuple[float, ...]:
+        """The smoothing windows of the online estimators the loop runs, s (``window`` first)."""
+        return (self.window,) if self.long_window is None else (self.window, self.long_window)
 
     @property
     def budget(self) -> float:
@@ -273,7 +287,7 @@ class AdaptiveGrip:
                          self.kp_ratio, self.ref_rise, self.dither_rise, self.start_fraction, self.confidence,
                          self.lam, 0.0, self.ki_max, self.n_sigma, self.residual_time, self.warmup,
                          self.inflation, self.box_floor, self.settle_time, self.compression_time, self.lag_max,
-                         self.block_time])
+                         self.block_time, self.select_rel])
 
     def check_dt(self, dt: float) -> float:
         """The sample time the loop runs at, ``dt`` = 1 / rate (s), if it fits these settings."""
@@ -351,11 +365,16 @@ def simulate_adaptive(tissue: TissueModel | TissueSchedule, ctrl: AdaptiveGrip, 
         x[:len(x0)] = x0
     n = int(round(duration * rate)) + 1
     t = np.arange(n) / rate
-    kern = _kernels(dt, ctrl.window)
-    kd = np.array([kern[0] @ kern[0], kern[1] @ kern[1], kern[2] @ kern[2], kern[0] @ kern[1], kern[0] @ kern[2],
-                   kern[1] @ kern[2]])
-    if n <= kern.shape[1] + 2:
-        raise SettingError(f"simulate: the adaptive grip's estimator needs more than {kern.shape[1] + 2} samples "
+    wins = np.array(ctrl.windows, float)
+    kerns = [_kernels(dt, w) for w in wins]
+    nks = np.array([kr.shape[1] for kr in kerns], np.int64)
+    kern = np.zeros((len(kerns), 3, int(nks.max())))
+    kd = np.empty((len(kerns), 6))
+    for e, kr in enumerate(kerns):
+        kern[e, :, :kr.shape[1]] = kr
+        kd[e] = (kr[0] @ kr[0], kr[1] @ kr[1], kr[2] @ kr[2], kr[0] @ kr[1], kr[0] @ kr[2], kr[1] @ kr[2])
+    if n <= kern.shape[2] + 2:
+        raise SettingError(f"simulate: the adaptive grip's estimator needs more than {kern.shape[2] + 2} samples "
                            f"(its smoothing window); got {n}: lengthen the duration")
     gp = g.as_array()
     P = np.array([tis.as_array() for tis in schedule.tissues])
@@ -374,7 +393,8 @@ def simulate_adaptive(tissue: TissueModel | TissueSchedule, ctrl: AdaptiveGrip, 
         ws = make_workspace(nx, P.shape[1])
         st, k = K.adaptive_grip_loop(np.ascontiguousarray(x[:nx]), np.ascontiguousarray(x[nx:]), t, dt, nsub,
                                      cls.model_id, P, SC, np.asarray(schedule.times, float), gp, cp, fz,
-                                     ctrl.as_array(), exc, amp, freq, kern, kd, np.ascontiguousarray(angle_noise),
+                                     ctrl.as_array(), exc, amp, freq, kern, kd, nks, wins,
+                                     np.ascontiguousarray(angle_noise),
                                      x_out, c_out, tau, a_out, ws)
         if st != STATUS_OK:
             raise SolverError(f"simulate: the adaptive loop's zero-order-hold step failed on the interval from "
