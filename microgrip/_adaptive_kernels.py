@@ -65,6 +65,16 @@ COMP_REL = 0.05
 CREEP_PHASE = math.radians(30.0)
 #: the creep lag tl rises at most at 1 + tl / LAG_RISE (s/s)
 LAG_RISE = 0.2
+#: the law changes online estimator only for one whose relative reported sigma is this many times
+#: smaller: switching sample by sample between two estimates' gain schedules (ki 1.5e-4 <-> 7.5e-4
+#: N m/(rad s) within 10 ms on a fast sample) put a 0.95 F transient on it
+SELECT_HYST = 2.0
+#: a long-window estimator is taken only once this many batch-means blocks are complete: with fewer
+#: its reported sigma jumps by 10 times from sample to sample (and can be too small, see
+#: ``AdaptiveGrip.block_time``)
+SELECT_BLOCKS = 10.0
+#: time (s) over which the law's estimate moves from one estimator's to the other's after a switch
+SELECT_BLEND = 0.1
 
 
 @_jit
@@ -111,19 +121,37 @@ def dither_bound(amp, freq, k_lo, k_hi, c_lo, c_hi, kp, ki, tl, wf, h, gp, s):
 
 
 @_jit
-def select_estimator(es, n_est, rel_max):
-    """The estimator the law uses: of those with an estimate, the one whose reported (batch-means)
-    sigmas are the smallest relative to its estimate, max(sigma_c / |c_hat|, sigma_k / |k_hat|) (inf
-    where either sigma is inf); the first (the short window) on a tie, -1 before any estimate."""
-    best, r_best = -1, math.inf
+def _relative_sigma(es, e):
+    """max(sigma_c / |c_hat|, sigma_k / |k_hat|) of estimator e's reported sigmas (inf without an
+    estimate, where a sigma is inf or an estimate 0)."""
+    if es[e, ES_HAVE] == 0.0:
+        return math.inf
+    w0, w1 = es[e, ES_W0], es[e, ES_W1]
+    if w0 == 0.0 or w1 == 0.0:
+        return math.inf
+    return max(es[e, ES_SD0] / abs(w0), es[e, ES_SD1] / abs(w1))
+
+
+@_jit
+def select_estimator(es, n_est, cur, rel_max):
+    """The estimator the law uses, given the one it used at the previous sample ``cur`` (-1: none):
+    of those with an estimate, the one whose reported (batch-means) sigmas are the smallest relative
+    to its estimate (:func:`_relative_sigma`), a long-window one (e >= 1) only where that is <=
+    ``rel_max``. With hysteresis, so that the law's gains do not chatter between two schedules: it
+    changes estimator only for one whose relative sigma is SELECT_HYST times smaller, and keeps a
+    long-window one while its relative sigma is <= SELECT_HYST rel_max. The first (the short window)
+    on a tie, -1 before any estimate."""
+    if es[0, ES_HAVE] == 0.0:
+        return -1
+    if cur < 0:
+        cur = 0
+    r_cur = _relative_sigma(es, cur)
+    best, r_best = cur, r_cur
     for e in range(n_est):
-        if es[e, ES_HAVE] == 0.0:
+        if e == cur:
             continue
-        w0, w1 = es[e, ES_W0], es[e, ES_W1]
-        r = math.inf
-        if w0 != 0.0 and w1 != 0.0:
-            r = max(es[e, ES_SD0] / abs(w0), es[e, ES_SD1] / abs(w1))
-        if best < 0 or (r < r_best and r <= rel_max):
+        r = _relative_sigma(es, e)
+        if (e == 0 or (r <= rel_max and es[e, ES_NB] >= SELECT_BLOCKS)) and r * SELECT_HYST < r_best:
             best, r_best = e, r
     return best
 
@@ -310,6 +338,9 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     n_push = 0  # samples pushed at the cap with a trusted estimate
     u_star = 0.0  # the compression held after the push, m
     f_ff, g_u = 0.0, 0.0  # the compression loop's force (N) and gain (N/m), frozen at the push's end
+    sel = -1  # the estimator selected
+    est_l = 1  # the long-window estimator last selected
+    mix = 0.0  # the law's estimate: (1 - mix) the short-window one's + mix est_l's
     for k in range(n):
         while it + 1 < n_t and t_switch[it + 1] <= t[k]:
             it += 1
@@ -330,11 +361,31 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
                 nv[j] += d4 * d4
             n_d4 += 1
         # --- the law's settings from the selected estimate and its bound --------------------
-        sel = select_estimator(es, n_est, ap[AP_SELREL])
+        sel = select_estimator(es, n_est, sel, ap[AP_SELREL])
         have = sel >= 0
         w0, w1, p00, p11 = 0.0, 0.0, math.inf, math.inf
+        sd0, sd1 = math.nan, math.nan
         if have:
-            w0, w1, p00, p11 = es[sel, ES_W0], es[sel, ES_W1], es[sel, ES_P00], es[sel, ES_P11]
+            # the law's estimate moves from the short-window one (mix 0) to the selected one (mix 1) at
+            # most at 1 / SELECT_BLEND per second (and back): a switch at once steps its box, gains
+            # and dither gain (measured: 1.0-1.1 F transients on fast samples)
+            mix = min(mix + h / SELECT_BLEND, 1.0) if sel > 0 else max(mix - h / SELECT_BLEND, 0.0)
+            if sel > 0:
+                est_l = sel
+            w0, w1, p00, p11 = es[0, ES_W0], es[0, ES_W1], es[0, ES_P00], es[0, ES_P11]
+            sd0, sd1 = es[0, ES_SD0], es[0, ES_SD1]
+            if mix >= 1.0:
+                w0, w1, p00, p11 = es[est_l, ES_W0], es[est_l, ES_W1], es[est_l, ES_P00], es[est_l, ES_P11]
+                sd0, sd1 = es[est_l, ES_SD0], es[est_l, ES_SD1]
+            elif mix > 0.0:
+                # a blend of the two: its sigma is at most the blend of theirs (whatever their correlation)
+                m0 = 1.0 - mix
+                w0 = m0 * w0 + mix * es[est_l, ES_W0]
+                w1 = m0 * w1 + mix * es[est_l, ES_W1]
+                p00 = (m0 * math.sqrt(p00) + mix * math.sqrt(es[est_l, ES_P00])) ** 2
+                p11 = (m0 * math.sqrt(p11) + mix * math.sqrt(es[est_l, ES_P11])) ** 2
+                sd0 = m0 * sd0 + mix * es[est_l, ES_SD0]
+                sd1 = m0 * sd1 + mix * es[est_l, ES_SD1]
             # the box on the (inflated) least-squares sigma: on the reported one (batch means) a
             # creeping sample's k stays too uncertain to be trusted within seconds, the grip stuck at
             # its gentle start (measured: 0.27 F on c/k = 2-5 s samples, not settled at 3 s)
@@ -396,11 +447,11 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
         a_out[k, A_GAIN] = gain
         a_out[k, A_CHAT] = w0 if have else math.nan
         a_out[k, A_KHAT] = w1 if have else math.nan
-        a_out[k, A_CSTD] = es[sel, ES_SD0] if have else math.nan
-        a_out[k, A_KSTD] = es[sel, ES_SD1] if have else math.nan
+        a_out[k, A_CSTD] = sd0
+        a_out[k, A_KSTD] = sd1
         a_out[k, A_KI] = ki
         a_out[k, A_LAG] = tl
-        a_out[k, A_WIN] = wins[sel] if have else math.nan
+        a_out[k, A_WIN] = ((1.0 - mix) * wins[0] + mix * wins[est_l] if mix > 0.0 else wins[0]) if have else math.nan
         # --- the estimators: this sample into the ring, each one's row M_e samples back -----------
         taubar = tau if k == 0 else 0.5 * (tau_prev + tau)  # what a low-pass sees of the held torque
         tau_prev = tau
@@ -420,7 +471,7 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
                 es[e, ES_FHAT] = math.nan
                 estimator_row(ring, nks[e], kern[e], kd[e], gp, v2, v4, lam, alpha, ap[AP_KAPPA], warm, blk, lam_b,
                               A[e], N[e], v[e], zb[e], sb[e], es[e])
-                if e == sel:
+                if e == (0 if mix < 0.5 else est_l):
                     a_out[k, A_FHAT] = es[e, ES_FHAT]
         if k == n - 1:
             break

@@ -40,7 +40,7 @@ ESTIMATORS = ("rls",)
 #: Columns the adaptive grip adds to the digital safe grip's table (SI): the jaw-4 reference (rad),
 #: the static force reference (N, compression negative), the compression it implies at the estimate
 #: (m), the force bound the law budgets (N, magnitude), the dither's gain (0..1), the online
-#: estimate and its sigma (N s/m, N/m; NaN before the first; the sigma is a batch-means one over
+#: estimate the law used and its sigma (N s/m, N/m; NaN before the first; the sigma is a batch-means one over
 #: ``block_time`` blocks plus the bias compensation's own uncertainty, inf until 3 blocks are complete
 #: and where the compensation is at its floor, i.e. where the angle noise is ~all of the damping
 #: regressor's energy), the estimate's force at the row's time (N; the regression lags the smoothing
@@ -125,16 +125,37 @@ class AdaptiveGrip:
         first second: on a c/k = 3.3 s sample over 8 noise seeds the peak was 0.88-1.12 F with a
         10 s lag, 0.52-0.83 F without (README). Default 0.
     window : float
-        Smoothing window of the online estimator's Savitzky-Golay differentiator
+        Smoothing window of the (first) online estimator's Savitzky-Golay differentiator
         (:class:`~microgrip.regressors.Differentiator`, cubic), s (> 0). Default 0.005 s, the
         regressions' (f_c ~ 500 Hz). Both sides of the regression see the same filter, so any window
         keeps it unbiased (to first order in the angles); the derivative's noise falls with the
         window's cube, but a longer window also cuts the dither's upper tones, where a viscous
-        sample's damping shows. Measured at 0.02 s (README): on the 50 benchmark tissues the online c
-        of the c/k = 1-5 s samples within ~30 % by 0.5 s (0.1-0.3 of the truth at 0.005 s) and every
-        grip reached, but on the creeping test sample (c/k = 3.3 s) over 8 noise seeds only 2 grips
-        reached (6 at 0.005 s): there the upper tones carry c, the online c comes out high and k
-        negative, and the estimate is never trusted. Not the default for that reason.
+        sample's damping shows. Measured with one estimator (``long_window=None``, README): at 0.005 s
+        the angle noise is 85-97 % of the damping regressor's energy on the c/k = 1-5 s benchmark
+        samples (online c 0.1-0.3 of the truth in the first second; 49 of 50 grips reached); at
+        0.02 s every grip on the 50 is reached, but on the creeping test sample (c/k = 3.3 s) over 8
+        noise seeds only 2 (6 at 0.005 s): in the gentle start the upper tones carry c, the online c
+        comes out high and k negative, and the estimate is never trusted. Hence both by default
+        (``long_window``).
+    long_window : float or None
+        Smoothing window of a second online estimator run in parallel on the same samples (same
+        regression and bias compensation, its own normal equations and batch-means sigma), s
+        (> ``window``); None: ``window``'s alone. At each sample the law (box, gains, dither, trust,
+        push and hold) uses the estimator whose reported sigma is the smallest relative to its
+        estimate, max(sigma_c / abs(c_hat), sigma_k / abs(k_hat)), the long-window one only once that
+        is <= ``select_rel``; the short one on a tie (both inf: before 3 blocks, or both at the
+        compensation's floor). The reported sigma is the honest one (``block_time``): a 20 ms
+        estimate with k negative or k -41 +- 138 times the truth (the creeping sample's gentle start)
+        is not taken, while the 5 ms one, at its floor there (sigma inf), drives the start as with one
+        estimator; the 20 ms one takes over once it is determined (on the creeping sample from
+        ~1-1.5 s, ending within ~10 % of c and k against 0.5-0.8 of c at 5 ms). Column
+        ``est_window``. Default 0.02 s. Measured (README): on the 50 benchmark tissues every grip
+        reached (49 with one 5 ms estimator), peak max 0.86 F; on the creeping test sample over 8
+        noise seeds 8 grips reached (6), peaks 0.52-0.74 F.
+    select_rel : float
+        The largest relative reported sigma (see ``long_window``) at which the law switches to the
+        long-window estimator, > 0. Default 1.0 (measured: 0.5 left the switch too late, 6 of the
+        creeping sample's 8 seeds reached; without the limit, 5).
     block_time : float
         Block length of the batch-means sigma reported in ``c_std``, ``k_std``, s (> 0; several
         smoothing windows: the residuals are correlated over about one). Default 0.05 s. The
@@ -146,7 +167,7 @@ class AdaptiveGrip:
         on over 95 % of its rows were within 2 sigma (``tests/test_adaptive_grip.py``).
     estimator : str
         The online estimator: ``'rls'`` (least squares of paper eqs 7-8 on both joints, rates and
-        accelerations from a Savitzky-Golay differentiator (``window``) applied causally, M
+        accelerations from a Savitzky-Golay differentiator (``window``, ``long_window``) applied causally, M
         samples late, bias-compensated for the angle noise that the derived regressors carry: the
         noise variance from the angles' fourth differences, its moments in the normal equations
         subtracted; see :mod:`microgrip._adaptive_kernels`).
@@ -159,7 +180,8 @@ class AdaptiveGrip:
 
     Notes
     -----
-    The law, at each sample, from the estimate (c_hat, k_hat) and its sigmas:
+    The law, at each sample, from the estimate (c_hat, k_hat) and its sigmas (those of the online
+    estimator selected at that sample, see ``long_window``):
 
     1. **Confidence box.** k in [k_lo, k_hi] = k_hat -+ n_sigma sigma_k (clipped at 0 and at a
        rigid 1e3 N/m), c likewise. Before the first estimate the box is [0, rigid]: the worst case.
@@ -221,7 +243,7 @@ class AdaptiveGrip:
     compression_time: float = 0.15
     lag_max: float = 0.0
     window: float = 0.005
-    long_window: float | None = None
+    long_window: float | None = 0.02
     select_rel: float = 1.0
     block_time: float = 0.05
     estimator: str = "rls"

@@ -42,6 +42,9 @@ def adaptive_runs():
     ({"force_max": F, "lag_max": -1.0}, "lag_max"),
     ({"force_max": F, "window": 0.0}, "window"),
     ({"force_max": F, "block_time": -0.05}, "block_time"),
+    ({"force_max": F, "long_window": 0.005}, "long_window"),
+    ({"force_max": F, "window": 0.03}, "long_window"),
+    ({"force_max": F, "select_rel": 0.0}, "select_rel"),
 ])
 def test_bad_settings_are_one_line_errors(kwargs, needle):
     with pytest.raises(MicrogripError) as info:
@@ -149,8 +152,10 @@ SEEDS = (11, 12, 13)
 
 @pytest.fixture(scope="module")
 def viscous_runs():
-    return {(w, seed): simulate(VISCOUS, AdaptiveGrip(force_max=F, window=w), duration=3.0, rate=10_000.0,
-                                noise=Noise.angles(40.0, seed=seed)) for w in (0.005, 0.02) for seed in SEEDS}
+    # one online estimator at each window (long_window=None): what each window's estimate is worth
+    return {(w, seed): simulate(VISCOUS, AdaptiveGrip(force_max=F, window=w, long_window=None), duration=3.0,
+                                rate=10_000.0, noise=Noise.angles(40.0, seed=seed)) for w in (0.005, 0.02)
+            for seed in SEEDS}
 
 
 def _z(df, p, t0=0.3):
@@ -187,12 +192,17 @@ def test_a_longer_window_makes_the_online_damping_informative_early(viscous_runs
 CREEPING = Tissue(c=4e-4, k=1.2e-4)  # relaxation time c / k = 3.3 s: a Kelvin-Voigt sample that creeps
 
 
-def test_a_creeping_sample_is_held_steady_within_3_s():
+@pytest.fixture(scope="module")
+def creeping_run():
+    return _run(CREEPING, AdaptiveGrip(force_max=F), duration=3.0)
+
+
+def test_a_creeping_sample_is_held_steady_within_3_s(creeping_run):
     # physics: with |force| <= B a Kelvin-Voigt sample reaches compression u no sooner than
     # T ln(1 / (1 - k |u| / B)) and then holds k u at once: a static reference small against B is
     # reachable in a fraction of T = c / k, so a steady grip within 3 s is possible at T = 3.3 s.
     # The grip pushes at its cap for settle_time, then holds the compression reached (compression loop)
-    df = _run(CREEPING, AdaptiveGrip(force_max=F), duration=3.0)
+    df = creeping_run
     assert float(np.abs(df["force_true"]).max()) <= 1.05 * F
     grip = df.attrs["grip"]
     assert grip["reached"], grip["reason"]
@@ -205,6 +215,28 @@ def test_a_creeping_sample_is_held_steady_within_3_s():
     # brings in the 1 s settle time, 0.7 B (1 - exp(-1 s / T)), and no more than F
     ideal = 0.7 * 0.9 * F * (1.0 - np.exp(-1.0 / (CREEPING.c / CREEPING.k)))
     assert ideal / 3.0 <= force <= F, (force / F, ideal / F)
+
+
+def test_the_law_uses_the_long_window_on_a_creeping_sample_and_the_short_on_a_stiff_one(adaptive_runs,
+                                                                                      creeping_run):
+    # two online estimators (5 ms and 20 ms windows); the law takes the one whose reported sigma is the
+    # smallest relative to its estimate (the 20 ms one only once that is <= select_rel). On the creeping
+    # sample the 5 ms one's angle noise is most of the damping regressor's energy (its c ~0.5-0.8 of
+    # the truth at 3 s, its reported sigma mostly inf): the law is on the 20 ms one from 2 s on and its
+    # final estimate is within 15 %; on the stiff sample the 5 ms one (the dither's upper tones carry c)
+    # from 0.5 s on
+    ctrl = AdaptiveGrip(force_max=F)
+    assert ctrl.windows == (0.005, 0.02)
+    creep, stiff = creeping_run, adaptive_runs["stiff"]
+    assert (creep.loc[creep["t"] >= 2.0, "est_window"] == ctrl.long_window).all()
+    assert (stiff.loc[stiff["t"] >= 0.5, "est_window"] == ctrl.window).all()
+    last = creep.iloc[-1]
+    assert last.c_hat == pytest.approx(CREEPING.c, rel=0.15) and last.k_hat == pytest.approx(CREEPING.k, rel=0.15)
+    # the 5 ms estimator alone (the former default) on the same record's noise: c far lower
+    short = _run(CREEPING, AdaptiveGrip(force_max=F, long_window=None), duration=3.0).iloc[-1]
+    assert short.c_hat < 0.85 * CREEPING.c and abs(last.c_hat - CREEPING.c) < 0.5 * abs(short.c_hat - CREEPING.c)
+    # the sigma the law switched on covers the truth
+    assert abs(last.c_hat - CREEPING.c) <= 2 * last.c_std and abs(last.k_hat - CREEPING.k) <= 2 * last.k_std
 
 
 def _loop_gain(w, k, c, ki, kp, tl, ctrl, h=1e-4):
