@@ -279,9 +279,10 @@ def adaptive_grip_loop(x0, c0, t, h, nsub, model_id, P, SC, t_switch, gp, cp0, f
     the regressors (``kd[e]``: the kernels' inner products K00, K11, K22, K01, K02, K12; the noise
     variance of each angle from its fourth differences, 70 sigma^2 for white noise) are subtracted
     from the normal equations, so the errors-in-variables attenuation of c (which the derived rates
-    carry) is removed to first order. The law uses, at each sample, the estimator
-    :func:`select_estimator` picks (column ``A_WIN``: its window, s). ``exc`` is the dither at full
-    amplitude (tones ``amp`` N m at ``freq`` Hz).
+    carry) is removed to first order. The law uses, at each sample, the estimate of the estimator
+    :func:`select_estimator` picks, blended over SELECT_BLEND after a change (column ``A_WIN``: the
+    window, s, blended alike). ``exc`` is the dither at full amplitude (tones ``amp`` N m at
+    ``freq`` Hz).
     Returns (status, failed interval or -1).
     """
     n = t.shape[0]

@@ -46,7 +46,8 @@ ESTIMATORS = ("rls",)
 #: regressor's energy), the estimate's force at the row's time (N; the regression lags the smoothing
 #: window's half, ``Differentiator(window).margin`` samples) and the scheduled integral gain
 #: (N m/(rad s)), the th4 loop's creep lag (s; 0: none) and the smoothing window of the online
-#: estimator whose estimate the law used at that row (s; NaN before the first; see ``long_window``).
+#: estimator whose estimate the law used at that row (s; NaN before the first; between the two
+#: windows while the law's estimate blends from one to the other, see ``long_window``).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",
                     "k_std", "force_hat", "ki", "creep_lag", "est_window")
 
@@ -123,7 +124,9 @@ class AdaptiveGrip:
         further (a firmer hold), but the static force then really sits at its cap while the dither's
         budget rests on the online damping estimate, which on such samples is 5-10 times low in the
         first second: on a c/k = 3.3 s sample over 8 noise seeds the peak was 0.88-1.12 F with a
-        10 s lag, 0.52-0.83 F without (README). Default 0.
+        10 s lag, 0.52-0.83 F without, with the 5 ms estimator alone (README); with the 20 ms one
+        beside it (the default) 0.88-1.00 F with the lag (7 of 8 grips reached), 0.52-0.70 F
+        without (8 of 8). Default 0.
     window : float
         Smoothing window of the (first) online estimator's Savitzky-Golay differentiator
         (:class:`~microgrip.regressors.Differentiator`, cubic), s (> 0). Default 0.005 s, the
@@ -140,22 +143,28 @@ class AdaptiveGrip:
     long_window : float or None
         Smoothing window of a second online estimator run in parallel on the same samples (same
         regression and bias compensation, its own normal equations and batch-means sigma), s
-        (> ``window``); None: ``window``'s alone. At each sample the law (box, gains, dither, trust,
-        push and hold) uses the estimator whose reported sigma is the smallest relative to its
-        estimate, max(sigma_c / abs(c_hat), sigma_k / abs(k_hat)), the long-window one only once that
-        is <= ``select_rel``; the short one on a tie (both inf: before 3 blocks, or both at the
-        compensation's floor). The reported sigma is the honest one (``block_time``): a 20 ms
-        estimate with k negative or k -41 +- 138 times the truth (the creeping sample's gentle start)
-        is not taken, while the 5 ms one, at its floor there (sigma inf), drives the start as with one
-        estimator; the 20 ms one takes over once it is determined (on the creeping sample from
-        ~1-1.5 s, ending within ~10 % of c and k against 0.5-0.8 of c at 5 ms). Column
-        ``est_window``. Default 0.02 s. Measured (README): on the 50 benchmark tissues every grip
-        reached (49 with one 5 ms estimator), peak max 0.86 F; on the creeping test sample over 8
-        noise seeds 8 grips reached (6), peaks 0.52-0.74 F.
+        (> ``window``); None: ``window``'s alone. The law (box, gains, dither, trust, push and hold)
+        uses the estimator whose reported sigma is the smallest relative to its estimate,
+        r = max(sigma_c / abs(c_hat), sigma_k / abs(k_hat)): it starts on the short one and changes
+        only to one whose r is 2 times smaller (``_adaptive_kernels.SELECT_HYST``), to the long one
+        only where its r <= ``select_rel`` and 10 of its ``block_time`` blocks are complete (with
+        fewer its reported sigma jumps tenfold from sample to sample); after a change its estimate
+        and sigmas move linearly from the one estimator's to the other's over 0.1 s (a change at
+        once stepped the box, the gains and the dither gain: 1.0-1.1 F transients on fast
+        samples). The reported sigma is the honest one (``block_time``): a 20 ms estimate with k
+        negative or -41 +- 138 times the truth (the creeping sample's gentle start) is not taken,
+        while the 5 ms one, at its compensation's floor there (sigma inf), drives the start as with
+        one estimator; the 20 ms one takes over once it is determined (on the creeping sample from
+        ~1-1.5 s, ending within ~10 % of c and k against c at 0.5-0.8 of the truth at 5 ms alone).
+        Column ``est_window`` (between the two windows while the estimate blends). Default 0.02 s.
+        Measured (README): on the 50 benchmark tissues every grip reached (49 with the 5 ms
+        estimator alone), peak max 0.86 F; on the creeping test sample over 8 noise seeds 8 grips
+        reached (6), peaks 0.52-0.70 F (0.52-0.83 F).
     select_rel : float
         The largest relative reported sigma (see ``long_window``) at which the law switches to the
-        long-window estimator, > 0. Default 1.0 (measured: 0.5 left the switch too late, 6 of the
-        creeping sample's 8 seeds reached; without the limit, 5).
+        long-window estimator, > 0. Default 1.0 (measured on the creeping sample's 8 noise seeds:
+        8 grips reached at 1.0 and 2.0, 7 at 0.5, 5 without the limit, where the 20 ms estimate is
+        taken while k is still negative).
     block_time : float
         Block length of the batch-means sigma reported in ``c_std``, ``k_std``, s (> 0; several
         smoothing windows: the residuals are correlated over about one). Default 0.05 s. The
