@@ -137,10 +137,10 @@ def select_estimator(es, n_est, cur, rel_max):
     """The estimator the law uses, given the one it used at the previous sample ``cur`` (-1: none):
     of those with an estimate, the one whose reported (batch-means) sigmas are the smallest relative
     to its estimate (:func:`_relative_sigma`), a long-window one (e >= 1) only where that is <=
-    ``rel_max``. With hysteresis, so that the law's gains do not chatter between two schedules: it
-    changes estimator only for one whose relative sigma is SELECT_HYST times smaller, and keeps a
-    long-window one while its relative sigma is <= SELECT_HYST rel_max. The first (the short window)
-    on a tie, -1 before any estimate."""
+    ``rel_max`` and SELECT_BLOCKS of its blocks are complete. With hysteresis, so that the law's
+    gains do not chatter between two schedules: it changes estimator only for one whose relative
+    sigma is SELECT_HYST times smaller (a long-window one, once taken, is kept until then). The
+    first (the short window) on a tie, -1 before the first estimate."""
     if es[0, ES_HAVE] == 0.0:
         return -1
     if cur < 0:
