@@ -40,14 +40,16 @@ ESTIMATORS = ("rls",)
 #: Columns the adaptive grip adds to the digital safe grip's table (SI): the jaw-4 reference (rad),
 #: the static force reference (N, compression negative), the compression it implies at the estimate
 #: (m), the force bound the law budgets (N, magnitude), the dither's gain (0..1), the online
-#: estimate and its sigma (N s/m, N/m; NaN before the first; the sigma is a batch-means one over
+#: estimate the law used and its sigma (N s/m, N/m; NaN before the first; the sigma is a batch-means one over
 #: ``block_time`` blocks plus the bias compensation's own uncertainty, inf until 3 blocks are complete
 #: and where the compensation is at its floor, i.e. where the angle noise is ~all of the damping
 #: regressor's energy), the estimate's force at the row's time (N; the regression lags the smoothing
 #: window's half, ``Differentiator(window).margin`` samples) and the scheduled integral gain
-#: (N m/(rad s)) and the th4 loop's creep lag (s; 0: none).
+#: (N m/(rad s)), the th4 loop's creep lag (s; 0: none) and the smoothing window of the online
+#: estimator whose estimate the law used at that row (s; NaN before the first; between the two
+#: windows while the law's estimate blends from one to the other, see ``long_window``).
 ADAPTIVE_COLUMNS = ("th4_ref", "force_ref", "u_ref", "force_bound", "dither_gain", "c_hat", "k_hat", "c_std",
-                    "k_std", "force_hat", "ki", "creep_lag")
+                    "k_std", "force_hat", "ki", "creep_lag", "est_window")
 
 
 def _default_dither() -> Signal:
@@ -122,18 +124,47 @@ class AdaptiveGrip:
         further (a firmer hold), but the static force then really sits at its cap while the dither's
         budget rests on the online damping estimate, which on such samples is 5-10 times low in the
         first second: on a c/k = 3.3 s sample over 8 noise seeds the peak was 0.88-1.12 F with a
-        10 s lag, 0.52-0.83 F without (README). Default 0.
+        10 s lag, 0.52-0.83 F without, with the 5 ms estimator alone (README); with the 20 ms one
+        beside it (the default) 0.88-1.00 F with the lag (7 of 8 grips reached), 0.52-0.70 F
+        without (8 of 8). Default 0.
     window : float
-        Smoothing window of the online estimator's Savitzky-Golay differentiator
+        Smoothing window of the (first) online estimator's Savitzky-Golay differentiator
         (:class:`~microgrip.regressors.Differentiator`, cubic), s (> 0). Default 0.005 s, the
         regressions' (f_c ~ 500 Hz). Both sides of the regression see the same filter, so any window
         keeps it unbiased (to first order in the angles); the derivative's noise falls with the
         window's cube, but a longer window also cuts the dither's upper tones, where a viscous
-        sample's damping shows. Measured at 0.02 s (README): on the 50 benchmark tissues the online c
-        of the c/k = 1-5 s samples within ~30 % by 0.5 s (0.1-0.3 of the truth at 0.005 s) and every
-        grip reached, but on the creeping test sample (c/k = 3.3 s) over 8 noise seeds only 2 grips
-        reached (6 at 0.005 s): there the upper tones carry c, the online c comes out high and k
-        negative, and the estimate is never trusted. Not the default for that reason.
+        sample's damping shows. Measured with one estimator (``long_window=None``, README): at 0.005 s
+        the angle noise is 85-97 % of the damping regressor's energy on the c/k = 1-5 s benchmark
+        samples (online c 0.1-0.3 of the truth in the first second; 49 of 50 grips reached); at
+        0.02 s every grip on the 50 is reached, but on the creeping test sample (c/k = 3.3 s) over 8
+        noise seeds only 2 (6 at 0.005 s): in the gentle start the upper tones carry c, the online c
+        comes out high and k negative, and the estimate is never trusted. Hence both by default
+        (``long_window``).
+    long_window : float or None
+        Smoothing window of a second online estimator run in parallel on the same samples (same
+        regression and bias compensation, its own normal equations and batch-means sigma), s
+        (> ``window``); None: ``window``'s alone. The law (box, gains, dither, trust, push and hold)
+        uses the estimator whose reported sigma is the smallest relative to its estimate,
+        r = max(sigma_c / abs(c_hat), sigma_k / abs(k_hat)): it starts on the short one and changes
+        only to one whose r is 2 times smaller (``_adaptive_kernels.SELECT_HYST``), to the long one
+        only where its r <= ``select_rel`` and 10 of its ``block_time`` blocks are complete (with
+        fewer its reported sigma jumps tenfold from sample to sample); after a change its estimate
+        and sigmas move linearly from the one estimator's to the other's over 0.1 s (a change at
+        once stepped the box, the gains and the dither gain: 1.0-1.1 F transients on fast
+        samples). The reported sigma is the honest one (``block_time``): a 20 ms estimate with k
+        negative or -41 +- 138 times the truth (the creeping sample's gentle start) is not taken,
+        while the 5 ms one, at its compensation's floor there (sigma inf), drives the start as with
+        one estimator; the 20 ms one takes over once it is determined (on the creeping sample from
+        ~1-1.5 s, ending within ~10 % of c and k against c at 0.5-0.8 of the truth at 5 ms alone).
+        Column ``est_window`` (between the two windows while the estimate blends). Default 0.02 s.
+        Measured (README): on the 50 benchmark tissues every grip reached (49 with the 5 ms
+        estimator alone), peak max 0.86 F; on the creeping test sample over 8 noise seeds 8 grips
+        reached (6), peaks 0.52-0.70 F (0.52-0.83 F).
+    select_rel : float
+        The largest relative reported sigma (see ``long_window``) at which the law switches to the
+        long-window estimator, > 0. Default 1.0 (measured on the creeping sample's 8 noise seeds:
+        8 grips reached at 1.0 and 2.0, 7 at 0.5, 5 without the limit, where the 20 ms estimate is
+        taken while k is still negative).
     block_time : float
         Block length of the batch-means sigma reported in ``c_std``, ``k_std``, s (> 0; several
         smoothing windows: the residuals are correlated over about one). Default 0.05 s. The
@@ -145,7 +176,7 @@ class AdaptiveGrip:
         on over 95 % of its rows were within 2 sigma (``tests/test_adaptive_grip.py``).
     estimator : str
         The online estimator: ``'rls'`` (least squares of paper eqs 7-8 on both joints, rates and
-        accelerations from a Savitzky-Golay differentiator (``window``) applied causally, M
+        accelerations from a Savitzky-Golay differentiator (``window``, ``long_window``) applied causally, M
         samples late, bias-compensated for the angle noise that the derived regressors carry: the
         noise variance from the angles' fourth differences, its moments in the normal equations
         subtracted; see :mod:`microgrip._adaptive_kernels`).
@@ -158,7 +189,8 @@ class AdaptiveGrip:
 
     Notes
     -----
-    The law, at each sample, from the estimate (c_hat, k_hat) and its sigmas:
+    The law, at each sample, from the estimate (c_hat, k_hat) and its sigmas (those of the online
+    estimator selected at that sample, see ``long_window``):
 
     1. **Confidence box.** k in [k_lo, k_hi] = k_hat -+ n_sigma sigma_k (clipped at 0 and at a
        rigid 1e3 N/m), c likewise. Before the first estimate the box is [0, rigid]: the worst case.
@@ -220,6 +252,8 @@ class AdaptiveGrip:
     compression_time: float = 0.15
     lag_max: float = 0.0
     window: float = 0.005
+    long_window: float | None = 0.02
+    select_rel: float = 1.0
     block_time: float = 0.05
     estimator: str = "rls"
     dt: float | None = None
@@ -237,6 +271,7 @@ class AdaptiveGrip:
         for name, unit in (("u_grip", "m"), ("crossover", "rad/s"), ("ki_max", "N m/(rad s)"),
                            ("ref_rise", "s"), ("dither_rise", "s"), ("n_sigma", ""), ("confidence", ""),
                            ("residual_time", "s"), ("warmup", "s"), ("window", "s"), ("block_time", "s"),
+                           ("select_rel", ""),
                            ("compression_time", "s"), ("inflation", ""), ("tracking_time", "s"),
                            ("tau_max", "N m"), ("guard_gain", "N m/m"), ("filter_frequency", "rad/s")):
             number(f"{o}.{name}", getattr(self, name), positive=True, unit=unit)
@@ -253,9 +288,19 @@ class AdaptiveGrip:
         choice(f"{o}.estimator", self.estimator, ESTIMATORS)
         if self.dt is not None:
             number(f"{o}.dt", self.dt, positive=True, unit="s")
+        if self.long_window is not None:
+            number(f"{o}.long_window", self.long_window, positive=True, unit="s")
+            if not self.long_window > self.window:
+                raise SettingError(f"{o}.long_window ({self.long_window:g} s) must be longer than window "
+                                   f"({self.window:g} s), or None for one estimator")
         if not isinstance(self.dither, Signal):
             raise SettingError(f"{o}.dither must be a Signal (Sine or Multisine), got {self.dither!r}")
         dither_tones(self.dither)
+
+    @property
+    def windows(self) -> tuple[float, ...]:
+        """The smoothing windows of the online estimators the loop runs, s (``window`` first)."""
+        return (self.window,) if self.long_window is None else (self.window, self.long_window)
 
     @property
     def budget(self) -> float:
@@ -273,7 +318,7 @@ class AdaptiveGrip:
                          self.kp_ratio, self.ref_rise, self.dither_rise, self.start_fraction, self.confidence,
                          self.lam, 0.0, self.ki_max, self.n_sigma, self.residual_time, self.warmup,
                          self.inflation, self.box_floor, self.settle_time, self.compression_time, self.lag_max,
-                         self.block_time])
+                         self.block_time, self.select_rel])
 
     def check_dt(self, dt: float) -> float:
         """The sample time the loop runs at, ``dt`` = 1 / rate (s), if it fits these settings."""
@@ -351,11 +396,16 @@ def simulate_adaptive(tissue: TissueModel | TissueSchedule, ctrl: AdaptiveGrip, 
         x[:len(x0)] = x0
     n = int(round(duration * rate)) + 1
     t = np.arange(n) / rate
-    kern = _kernels(dt, ctrl.window)
-    kd = np.array([kern[0] @ kern[0], kern[1] @ kern[1], kern[2] @ kern[2], kern[0] @ kern[1], kern[0] @ kern[2],
-                   kern[1] @ kern[2]])
-    if n <= kern.shape[1] + 2:
-        raise SettingError(f"simulate: the adaptive grip's estimator needs more than {kern.shape[1] + 2} samples "
+    wins = np.array(ctrl.windows, float)
+    kerns = [_kernels(dt, w) for w in wins]
+    nks = np.array([kr.shape[1] for kr in kerns], np.int64)
+    kern = np.zeros((len(kerns), 3, int(nks.max())))
+    kd = np.empty((len(kerns), 6))
+    for e, kr in enumerate(kerns):
+        kern[e, :, :kr.shape[1]] = kr
+        kd[e] = (kr[0] @ kr[0], kr[1] @ kr[1], kr[2] @ kr[2], kr[0] @ kr[1], kr[0] @ kr[2], kr[1] @ kr[2])
+    if n <= kern.shape[2] + 2:
+        raise SettingError(f"simulate: the adaptive grip's estimator needs more than {kern.shape[2] + 2} samples "
                            f"(its smoothing window); got {n}: lengthen the duration")
     gp = g.as_array()
     P = np.array([tis.as_array() for tis in schedule.tissues])
@@ -374,7 +424,8 @@ def simulate_adaptive(tissue: TissueModel | TissueSchedule, ctrl: AdaptiveGrip, 
         ws = make_workspace(nx, P.shape[1])
         st, k = K.adaptive_grip_loop(np.ascontiguousarray(x[:nx]), np.ascontiguousarray(x[nx:]), t, dt, nsub,
                                      cls.model_id, P, SC, np.asarray(schedule.times, float), gp, cp, fz,
-                                     ctrl.as_array(), exc, amp, freq, kern, kd, np.ascontiguousarray(angle_noise),
+                                     ctrl.as_array(), exc, amp, freq, kern, kd, nks, wins,
+                                     np.ascontiguousarray(angle_noise),
                                      x_out, c_out, tau, a_out, ws)
         if st != STATUS_OK:
             raise SolverError(f"simulate: the adaptive loop's zero-order-hold step failed on the interval from "
