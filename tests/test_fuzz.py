@@ -171,15 +171,16 @@ def frames(draw):
             dtype = draw(st.sampled_from(["int64", "float32", "object", "bool", "complex", "datetime", "Int64",
                                           "category", "str"]))
             vals = base[col] if col in base.columns else pd.Series(np.zeros(n))
-            if dtype == "datetime":
-                vals = pd.to_datetime(vals, unit="s")
-            elif dtype == "str":
-                vals = vals.astype(str)
-            else:
-                try:
+            # a conversion pandas refuses leaves the column as it was (pandas 3 refuses bool -> datetime)
+            try:
+                if dtype == "datetime":
+                    vals = pd.to_datetime(vals, unit="s")
+                elif dtype == "str":
+                    vals = vals.astype(str)
+                else:
                     vals = vals.astype(dtype)
-                except (TypeError, ValueError):
-                    pass
+            except (TypeError, ValueError):
+                pass
             base[col] = vals.to_numpy() if dtype not in ("Int64", "category") else vals
         elif n:
             cells = draw(st.lists(_CELLS, min_size=n, max_size=n))
