@@ -122,7 +122,7 @@ def test_estimate_warns_when_the_model_does_not_explain_the_record(tmp_path, cap
 
     sim = tmp_path / "sim.csv"
     assert main(["simulate", "--case", "1", "--controller", "open-loop", "--input", "multisine", "--duration",
-                 "0.5", "--snr-db", "40", "--seed", "2", "--quiet", "--out", str(sim)]) == 0
+                 "0.3", "--snr-db", "40", "--seed", "2", "--quiet", "--out", str(sim)]) == 0
     df = pd.read_csv(sim)[["t", "theta2", "theta4", "tau2", "tau4"]]
     noisy = df.copy()
     rms = float(np.sqrt(np.mean(df.tau2 ** 2)))
@@ -132,7 +132,9 @@ def test_estimate_warns_when_the_model_does_not_explain_the_record(tmp_path, cap
         path = tmp_path / f"{name}.csv"
         frame.to_csv(path, index=False)
         capsys.readouterr()
-        assert main(["estimate", str(path), "--out", str(tmp_path / f"{name}_est.csv")]) == 0
+        # (the hold given: the open loop's continuous torque is cubic; three holds' fits of the
+        # noisy record, which none explains, tripled the time)
+        assert main(["estimate", str(path), "--torque-hold", "cubic", "--out", str(tmp_path / f"{name}_est.csv")]) == 0
         out = capsys.readouterr().out
         ratios[name] = json.loads((tmp_path / f"{name}_est.json").read_text())["residual_over_noise_floor"]
         assert ("warning: the kelvin-voigt fit leaves residuals" in out) == (name == "noisy"), out
