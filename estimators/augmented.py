@@ -1012,12 +1012,10 @@ class AugmentedUKF(_Augmented):
         merwe = merwe_unit_points(n, s["alpha"], s["beta"], kappa)
         w = np.full(n + 1, 1.0 / (n + 1))
         simplex = (w, w.copy(), simplex_unit_points(n))
-        if s["points"] == "merwe":
+        if s["points"] == "merwe" or (s["points"] == "auto" and s["model"] in MERWE_MODELS):
             return _K.SigmaPoints(*merwe, *merwe, 0.0)
         if s["points"] == "simplex":
             return _K.SigmaPoints(*simplex, *simplex, 0.0)
-        if s["model"] in MERWE_MODELS:
-            return _K.SigmaPoints(*merwe, *merwe, 0.0)
         return _K.SigmaPoints(*merwe, *simplex, SIMPLEX_LOG_STD ** 2)
 
 

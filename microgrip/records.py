@@ -646,8 +646,8 @@ def _time_axis(t: np.ndarray, where: str, gripper: GripperParams,
         if steps > 1.5 and abs(steps - round(steps)) < TIME_JITTER and regular:
             raise InputError(
                 f"{where}: the time axis has a gap: t jumps from {t[j]:.9g} s (row {j + 1}) to {t[j + 1]:.9g} s "
-                f"(row {j + 2}), {d[j] / typical:.3g} steps of {typical * span:.6g} s: about "
-                f"{max(round(d[j] / typical) - 1, 1)} sample(s) missing; cut the record at the gap, or "
+                f"(row {j + 2}), {steps:.3g} steps of {typical * span:.6g} s: about "
+                f"{max(round(steps) - 1, 1)} sample(s) missing; cut the record at the gap, or "
                 "resample onto a uniform grid first")
         raise InputError(
             f"{where}: the time axis is not uniformly sampled: t = {t[worst]:.9g} s at row {worst + 1} lies "
